@@ -1,0 +1,180 @@
+"""Continuity measures of a B-Rep: G0 gaps and G1 angles along shared edges.
+
+For every shared edge, test parameters are placed on the edge curve (the
+curve-on-surface) so that no part of it is missed:
+
+* every knot span -- of the edge curve and of each p-curve -- gets
+  ``per_span`` points (Gauss-Legendre nodes inside the span);
+* ``n_arc`` more points are spread evenly in a measure that grows with arc
+  length and with curvature (``ds * (1 + L * kappa / pi)``, L the edge length),
+  so long and strongly curved stretches get more;
+* both end points.
+
+The p-curves share the edge curve's parameter (OCC's *same parameter*
+property of valid edges), so at a test parameter ``t`` the G0 gap of a face is
+``|S(p(t)) - C(t)|`` with ``p`` the face's p-curve, and the G1 angle is the
+angle between the two faces' oriented unit normals at their p-curve points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..nurbs import NurbsCurve
+from ._topology import BRep
+
+__all__ = ["ContinuityReport", "EdgeContinuity", "continuity", "edge_test_parameters"]
+
+
+@dataclass(frozen=True)
+class EdgeContinuity:
+    """Continuity along one shared edge.
+
+    Attributes:
+        edge: edge number.
+        faces: the faces of its coedges (a seam's face twice).
+        g0: largest distance between the edge curve and any adjacent surface
+            evaluated on its p-curve (model units).
+        g1_degrees: largest angle between the oriented normals of two faces
+            sharing the edge (0 for a tangent-continuous junction, 90 for a
+            box edge); NaN where a normal is undefined at every test point.
+        n_points: number of test points.
+    """
+
+    edge: int
+    faces: tuple[int, ...]
+    g0: float
+    g1_degrees: float
+    n_points: int
+
+
+@dataclass(frozen=True)
+class ContinuityReport:
+    """Per-edge and overall continuity of a B-Rep (see :func:`continuity`)."""
+
+    edges: tuple[EdgeContinuity, ...]
+    diagonal: float
+    unit: str = ""
+    _by_edge: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        self._by_edge.update({e.edge: e for e in self.edges})
+
+    def __getitem__(self, edge: int) -> EdgeContinuity:
+        return self._by_edge[edge]
+
+    @property
+    def max_g0(self) -> float:
+        return max((e.g0 for e in self.edges), default=0.0)
+
+    @property
+    def max_g0_relative(self) -> float:
+        """Largest gap divided by the bounding-box diagonal."""
+        return self.max_g0 / self.diagonal if self.diagonal > 0 else 0.0
+
+    @property
+    def max_g1_degrees(self) -> float:
+        values = [e.g1_degrees for e in self.edges if np.isfinite(e.g1_degrees)]
+        return max(values, default=0.0)
+
+    def worst_g0(self) -> EdgeContinuity | None:
+        return max(self.edges, key=lambda e: e.g0, default=None)
+
+    def summary(self) -> str:
+        w = self.worst_g0()
+        unit = f" {self.unit}" if self.unit else ""
+        if w is None:
+            return "continuity: no shared edges"
+        return (
+            f"continuity over {len(self.edges)} shared edges: max G0 gap {self.max_g0:.3e}{unit} "
+            f"({self.max_g0_relative:.2e} of the diagonal, edge {w.edge}), "
+            f"max angle between normals {self.max_g1_degrees:.4g} deg"
+        )
+
+
+def _gauss_nodes(count: int) -> np.ndarray:
+    x, _ = np.polynomial.legendre.leggauss(count)
+    return 0.5 * (x + 1.0)  # in (0, 1)
+
+
+def _breakpoints(curve: NurbsCurve, lo: float, hi: float) -> list[float]:
+    return [k for k in sorted(set(curve.knots)) if lo < k < hi]
+
+
+def edge_test_parameters(brep: BRep, edge: int, per_span: int = 4, n_arc: int = 24) -> np.ndarray:
+    """Sorted test parameters on an edge curve (see the module docstring)."""
+    e = brep.edges[edge]
+    lo, hi = e.range
+    curves = [brep.coedge(ref).pcurve for ref in e.coedges]
+    if e.curve is not None:
+        curves.append(e.curve)
+    breaks = sorted({lo, hi, *[k for c in curves for k in _breakpoints(c, lo, hi)]})
+    nodes = _gauss_nodes(per_span)
+    params = [lo, hi]
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        if b > a:
+            params.extend(a + (b - a) * nodes)
+    if e.curve is not None and n_arc > 0:
+        dense = np.linspace(lo, hi, 16 * n_arc + 1)
+        with jax.disable_jit():
+            d = np.asarray(e.curve.derivatives(dense, 2))
+        speed = np.linalg.norm(d[:, 1], axis=-1)
+        cross = np.linalg.norm(np.cross(d[:, 1], d[:, 2]), axis=-1)
+        kappa = np.where(speed > 0, cross / np.maximum(speed, 1e-300) ** 3, 0.0)
+        ds = 0.5 * (speed[1:] + speed[:-1]) * np.diff(dense)
+        length = ds.sum()
+        if length > 0:
+            k_mid = 0.5 * (kappa[1:] + kappa[:-1])
+            measure = np.concatenate([[0.0], np.cumsum(ds * (1.0 + length * k_mid / np.pi))])
+            targets = np.linspace(0.0, measure[-1], n_arc + 2)[1:-1]
+            params.extend(np.interp(targets, measure, dense))
+    return np.unique(np.asarray(params, dtype=np.float64))
+
+
+def _oriented_normal(face, uv):
+    d = face.surface.derivatives(uv[:, 0], uv[:, 1], 1)
+    n = jnp.cross(d[:, 1, 0], d[:, 0, 1])
+    if face.reversed:
+        n = -n
+    norm = jnp.linalg.norm(n, axis=-1, keepdims=True)
+    scale = jnp.linalg.norm(d[:, 1, 0], axis=-1) * jnp.linalg.norm(d[:, 0, 1], axis=-1)
+    ok = norm[:, 0] > 1e-10 * scale
+    return n / jnp.where(norm > 0, norm, 1.0), ok
+
+
+def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24) -> ContinuityReport:
+    """G0 gap and G1 angle along every shared edge of ``brep``.
+
+    Runs op by op (JIT disabled): each edge has its own knot vectors, and
+    compiling a kernel per edge would cost more than it saves for a
+    diagnostic.
+    """
+    results = []
+    with jax.disable_jit():
+        for index in brep.shared_edges():
+            e = brep.edges[index]
+            t = edge_test_parameters(brep, index, per_span, n_arc)
+            x = np.asarray(e.curve.evaluate(t))
+            gaps, normals, valid = [], [], []
+            for ref in e.coedges:
+                face = brep.faces[ref.face]
+                uv = brep.coedge(ref).pcurve.evaluate(t)
+                s = np.asarray(face.surface.evaluate(uv[:, 0], uv[:, 1]))
+                gaps.append(np.linalg.norm(s - x, axis=-1).max())
+                n, ok = _oriented_normal(face, uv)
+                normals.append(np.asarray(n))
+                valid.append(np.asarray(ok))
+            angle = np.nan
+            for a in range(len(normals)):
+                for b in range(a + 1, len(normals)):
+                    ok = valid[a] & valid[b]
+                    if ok.any():
+                        cos = np.clip(np.sum(normals[a][ok] * normals[b][ok], -1), -1.0, 1.0)
+                        worst = float(np.degrees(np.arccos(cos)).max())
+                        angle = worst if np.isnan(angle) else max(angle, worst)
+            results.append(EdgeContinuity(index, e.faces, float(max(gaps)), angle, int(t.size)))
+    return ContinuityReport(tuple(results), float(brep.diagonal()), brep.unit)

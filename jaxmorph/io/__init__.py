@@ -1,0 +1,19 @@
+"""Exchange with OpenCASCADE / cadquery.
+
+``jaxmorph.io`` is the only jaxmorph package that imports OCP or cadquery;
+the rest of the library (in particular :mod:`jaxmorph.nurbs`) stays free of
+them.
+"""
+
+from ._brep_occ import brep_from_occ as brep_from_occ
+from ._brep_occ import brep_to_occ as brep_to_occ
+from ._check import StepCheck as StepCheck
+from ._check import check_step as check_step
+from ._occ_nurbs import curve_from_occ as curve_from_occ
+from ._occ_nurbs import curve_to_occ as curve_to_occ
+from ._occ_nurbs import surface_from_occ as surface_from_occ
+from ._occ_nurbs import surface_to_occ as surface_to_occ
+from ._step import LENGTH_UNITS as LENGTH_UNITS
+from ._step import read_iges as read_iges
+from ._step import read_step as read_step
+from ._step import write_step as write_step
