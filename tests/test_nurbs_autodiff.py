@@ -253,3 +253,32 @@ def test_parameters_outside_domain_are_clamped(curve3, surface):
     assert np.all(np.asarray(jax.jacfwd(curve3.evaluate)(jnp.asarray(hi + 1.0))) == 0.0)
     (u0, u1), (v0, v1) = surface.domain
     np.testing.assert_array_equal(surface.evaluate(u0 - 1.0, v1 + 1.0), surface.evaluate(u0, v1))
+
+
+def test_both_surface_kernels_agree_under_autodiff(surface, monkeypatch):
+    """The power-form kernel (large batches) and Cox-de Boor (small ones) agree,
+    also in jacfwd with respect to parameters, control points and weights."""
+    from jaxmorph.nurbs import _eval
+
+    rng = np.random.default_rng(6)
+    (u0, u1), (v0, v1) = surface.domain
+    u, v = _interior(u0, u1, 16, rng), _interior(v0, v1, 16, rng)
+    args = (surface.knots_u, surface.knots_v, surface.degree_u, surface.degree_v)
+
+    def f(points, weights, a, b):
+        return NurbsSurface(points, *args, weights).derivatives(a, b, 2)
+
+    results = []
+    for forced in (False, True):
+        monkeypatch.setattr(_eval, "POWER_FORM", forced)
+        _eval.surface_derivatives.clear_cache()
+        value = f(surface.control_points, surface.weights, u, v)
+        jacs = jax.jacfwd(lambda p, w, a, b: f(p, w, a, b)[:, :2, :2], argnums=(0, 1, 2, 3))(
+            surface.control_points, surface.weights, jnp.asarray(u), jnp.asarray(v))
+        results.append((value, jacs))
+    _eval.surface_derivatives.clear_cache()
+    (v0_, j0), (v1_, j1) = results
+    scale = np.abs(np.asarray(v0_)).max()
+    np.testing.assert_allclose(v1_, v0_, atol=1e-12 * scale)
+    for a, b in zip(j0, j1):
+        np.testing.assert_allclose(b, a, atol=1e-11 * max(1.0, np.abs(np.asarray(a)).max()))

@@ -26,6 +26,7 @@ from occ_reference import (
 )
 
 from jaxmorph.io import curve_to_occ, surface_to_occ
+from jaxmorph.nurbs import _eval
 
 N_POINTS = 10_000
 
@@ -38,12 +39,21 @@ CURVE_CASES = [(p, dim, rational) for p in range(1, 10) for dim, rational in
                [(3, True), (2, p % 2 == 0)]]
 
 
+@pytest.fixture(params=[False, True], ids=["cox-de-boor", "power-form"])
+def surface_kernel(request, monkeypatch):
+    """Force one of the two surface kernels (the choice is made at trace time)."""
+    monkeypatch.setattr(_eval, "POWER_FORM", request.param)
+    _eval.surface_derivatives.clear_cache()
+    yield request.param
+    _eval.surface_derivatives.clear_cache()
+
+
 def _rel_max(a, b, scale):
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / scale)
 
 
 @pytest.mark.parametrize("degree_u,degree_v,rational", SURFACE_CASES)
-def test_surface_matches_occ(degree_u, degree_v, rational):
+def test_surface_matches_occ(degree_u, degree_v, rational, surface_kernel):
     rng = np.random.default_rng(100 * degree_u + 10 * degree_v + rational)
     surf = random_surface(rng, degree_u, degree_v, rational)
     geom = surface_to_occ(surf)

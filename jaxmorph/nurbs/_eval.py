@@ -181,7 +181,7 @@ def _derivative_tables(coef: Array, p: int, q: int, nc: int, order: int) -> dict
         for l in range(min(order, q) + 1):
             fb = np.array([_falling(b, l) for b in range(l, q + 1)], dtype=np.float64)
             t = c5[:, k:, l:, :] * jnp.asarray(fa[:, None, None] * fb[None, :, None])
-            na, nb = p + 1 - k, q + 1 - l
+            nb = q + 1 - l
             tables[k, l] = [t[..., c].reshape(-1, nb) for c in range(nc)]
     return tables
 

@@ -115,7 +115,7 @@ def make_knot_vector(knots: ArrayLike, degree: int, n: int, name: str = "knots")
         limit = degree if lo < value < hi else degree + 1
         if count > limit:
             raise ValueError(
-                f"{name}: knot {value!r} has multiplicity {count}, more than {limit} "
+                f"{name}: knot {float(value)!r} has multiplicity {count}, more than {limit} "
                 f"allowed for degree {degree}"
             )
     return KnotVector(tuple(float(k) for k in arr), degree, int(n))
@@ -295,7 +295,7 @@ def basis_value_derivatives(u: Array, span: Array, kv: KnotVector, order: int) -
         ndu[j][j] = saved
     top = min(order, p)
     ders: list[list[Array]] = [[ndu[j][p] for j in range(p + 1)]]
-    for k in range(1, top + 1):
+    for _ in range(1, top + 1):
         ders.append([zero] * (p + 1))
     for r in range(p + 1):
         a: list[list] = [[None] * (p + 1) for _ in range(2)]
