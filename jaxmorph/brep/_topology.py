@@ -64,13 +64,31 @@ class Loop(eqx.Module):
     outer: bool = eqx.field(static=True, default=True)
 
 
+def _colour(value) -> tuple[float, float, float] | None:
+    """None, or an (r, g, b) tuple of floats in [0, 1] (static, hashable)."""
+    if value is None:
+        return None
+    try:
+        rgb = tuple(float(c) for c in value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"Face.colour must be None or 3 floats (r, g, b), got {value!r}") from exc
+    if len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
+        raise ValueError(f"Face.colour must be 3 floats in [0, 1] (r, g, b), got {value!r}")
+    return rgb
+
+
 class Face(eqx.Module):
-    """A trimmed NURBS surface."""
+    """A trimmed NURBS surface.
+
+    ``name`` and ``colour`` (RGB in [0, 1], None when unset) are static
+    labels, e.g. the face's name and surface colour in a STEP file.
+    """
 
     surface: NurbsSurface
     loops: tuple[Loop, ...]
     reversed: bool = eqx.field(static=True, default=False)
     name: str = eqx.field(static=True, default="")
+    colour: tuple[float, float, float] | None = eqx.field(static=True, default=None, converter=_colour)
 
     @property
     def is_trimmed(self) -> bool:

@@ -14,6 +14,9 @@ all described the same way; faces in no shell are ``BRep.free_faces``.
 
 Numbering: faces, edges and vertices are numbered by
 ``TopExp.MapShapes_s`` indexed maps of the converted shape, from 0.
+Face names and colours given by the caller for the input's faces (STEP
+import) are carried to the converted faces through the converter's
+``ModifiedShape``; they do not change the numbering.
 
 Orientation conventions (all relative to the FORWARD face, i.e. to the
 surface's own parameterization):
@@ -247,15 +250,32 @@ def _period_range(lo, hi, umin, umax, period, what):
 
 
 def _nurbs_convert(shape, what: str):
+    """(converted shape, the converter: ``ModifiedShape`` maps input sub-shapes to converted ones)."""
     try:
-        converted = BRepBuilderAPI_NurbsConvert(shape, True).Shape()
+        converter = BRepBuilderAPI_NurbsConvert(shape, True)
+        converted = converter.Shape()
     except Exception as exc:  # OCP's Standard_Failure derives from Exception only
         raise ValueError(
             f"{what}: OpenCASCADE could not convert the shape to NURBS: {type(exc).__name__}: {exc}"
         ) from exc
     if converted.IsNull():
         raise ValueError(f"{what}: OpenCASCADE could not convert the shape to NURBS")
-    return converted
+    return converted, converter
+
+
+def _converted_tags(shape, converter, tags_of) -> tuple[TopTools_IndexedMapOfShape, list]:
+    """The tags of the input's faces, keyed by the corresponding faces of the converted shape.
+
+    ``tags_of(face)`` gives an input face's ``(name, colour)`` or None.
+    """
+    fmap = _index_map(shape, TopAbs_FACE)
+    keys, tags = TopTools_IndexedMapOfShape(), []
+    for i in range(1, fmap.Extent() + 1):
+        tag = tags_of(fmap(i))
+        if tag is not None:
+            keys.Add(converter.ModifiedShape(fmap(i)))
+            tags.append(tag)
+    return keys, tags
 
 
 def _drop_point_faces(shape, what: str, stacklevel: int):
@@ -322,12 +342,15 @@ def brep_from_occ(shape, unit: str = "mm", name: str = "") -> BRep:
     return _brep_from_occ(shape, unit, name, stacklevel=3)
 
 
-def _brep_from_occ(shape, unit: str, name: str, stacklevel: int) -> BRep:
+def _brep_from_occ(shape, unit: str, name: str, stacklevel: int, tags_of=None) -> BRep:
+    """As `brep_from_occ`; ``tags_of(face) -> (name, colour) | None`` labels the input's faces."""
     shape = getattr(shape, "wrapped", shape)
     what = name or "shape"
     if shape is None or shape.IsNull():
         raise ValueError(f"{what}: the shape is empty")
-    converted = _drop_point_faces(_nurbs_convert(shape, what), what, stacklevel + 1)
+    converted, converter = _nurbs_convert(shape, what)
+    tag_keys, tags = _converted_tags(shape, converter, tags_of) if tags_of is not None else (None, [])
+    converted = _drop_point_faces(converted, what, stacklevel + 1)
     maps = _maps(converted)
     fmap, emap, vmap = maps["faces"], maps["edges"], maps["vertices"]
     if fmap.Extent() == 0:
@@ -385,7 +408,10 @@ def _brep_from_occ(shape, unit: str, name: str, stacklevel: int) -> BRep:
                 coedges.append(Coedge(pcurve, idx, reversed=e.Orientation() == TopAbs_REVERSED))
                 users[idx].append(CoedgeRef(i - 1, j, k))
             loops.append(Loop(tuple(coedges), outer=j == 0))
-        faces.append(Face(surface, tuple(loops), reversed=f.Orientation() == TopAbs_REVERSED))
+        k = tag_keys.FindIndex(f) if tags else 0
+        face_name, colour = tags[k - 1] if k else ("", None)
+        faces.append(Face(surface, tuple(loops), reversed=f.Orientation() == TopAbs_REVERSED,
+                          name=face_name, colour=colour))
 
     edges = tuple(
         Edge(d["curve"], d["range"], d["vertices"], tuple(users[i]), d["degenerate"])
@@ -449,13 +475,18 @@ def brep_to_occ(brep: BRep):
     non-finite control points), curves that do not cover their edge's
     range, and (route 1) a topology that no longer matches the source.
     """
+    return _brep_to_occ(brep)[0]
+
+
+def _brep_to_occ(brep: BRep):
+    """As `brep_to_occ`: (shape, its faces as ``TopoDS_Face``, one per ``brep.faces``, in order)."""
     _check_ranges(brep)
     if brep.source is not None:
-        shape = _update_copy(brep)
+        shape, faces = _update_copy(brep)
     else:
-        shape = _build(brep)
+        shape, faces = _build(brep)
     fit_tolerances(shape)
-    return shape
+    return shape, faces
 
 
 def _check_ranges(brep: BRep) -> None:
@@ -653,7 +684,7 @@ def _update_copy(brep: BRep):
     for i, p in enumerate(_vertex_points(brep)):
         v = TopoDS.Vertex_s(vmap(i + 1))
         builder.UpdateVertex(v, gp_Pnt(*p.tolist()), BRep_Tool.Tolerance_s(v))
-    return copy
+    return copy, [TopoDS.Face_s(fmap(i + 1)) for i in range(len(brep.faces))]
 
 
 def _attach_pcurves(builder, fwd, found, brep, edge_of, where) -> None:
@@ -781,10 +812,10 @@ def _build(brep: BRep):
     top += [s for k, s in enumerate(shells) if k not in in_solid]
     top += [faces[k] for k in brep.free_faces]
     if len(top) == 1:
-        return top[0]
+        return top[0], faces
     comp = TopoDS_Compound()
     builder.MakeCompound(comp)
     for s in top:
         builder.Add(comp, s)
-    return comp
+    return comp, faces
 

@@ -21,6 +21,27 @@ told otherwise.  jaxmorph keeps the file's own unit by default:
   ``SetLocalLengthUnit(mm per unit)`` tells OCC which unit the shape's
   coordinates are in, so ``brep.unit`` is written without any scaling.
 
+Face names and colours
+----------------------
+``read_step`` fills ``Face.name`` from the name of the face's entity
+(``ADVANCED_FACE('wing_upper', ...)``) and ``Face.colour`` from the surface
+colours of styled items (``STYLED_ITEM`` / ``OVER_RIDING_STYLED_ITEM`` ->
+``SURFACE_STYLE_USAGE`` -> fill-area colour, else the rendering colour).  A
+colour on a solid or shell is inherited by its faces; a face's own colour
+wins over it.  Entities are found in the single pass over the file's model
+that counts its faces, and mapped to the translated shapes through the
+reader's transfer process (``STEPConstruct.FindShape_s``); a file without
+names or styles costs nothing more.  Colours are the file's ``COLOUR_RGB``
+values (sRGB in [0, 1], what CAD programs show; predefined colours such as
+``'red'`` are decoded by OCC).  Several instances of one part share its
+names and colours.
+
+``write_step`` of a model with names or colours goes through OCC's XCAF
+writer (``STEPCAFControl_Writer``: face labels with ``TDataStd_Name`` and
+``XCAFDoc_ColorSurf`` colours, ``write.stepcaf.subshapes.name`` on), so
+a round trip keeps them; a model without them is written exactly as
+before (``STEPControl_Writer``).
+
 Writing is atomic: the file is written next to the target under a
 temporary name and moved into place with ``os.replace``; a failure leaves
 no file behind.
@@ -41,15 +62,34 @@ from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.IGESControl import IGESControl_Controller, IGESControl_Reader
 from OCP.Interface import Interface_Static
 from OCP.Message import Message
+from OCP.Quantity import Quantity_Color, Quantity_TOC_sRGB
+from OCP.STEPCAFControl import STEPCAFControl_Controller, STEPCAFControl_Writer
+from OCP.STEPConstruct import STEPConstruct, STEPConstruct_Styles
 from OCP.STEPControl import STEPControl_AsIs, STEPControl_Controller, STEPControl_Reader, STEPControl_Writer
 from OCP.StepShape import StepShape_FaceSurface
+from OCP.StepVisual import (
+    StepVisual_ColourRgb,
+    StepVisual_FillAreaStyleColour,
+    StepVisual_OverRidingStyledItem,
+    StepVisual_StyledItem,
+    StepVisual_SurfaceStyleFillArea,
+    StepVisual_SurfaceStyleRendering,
+    StepVisual_SurfaceStyleUsage,
+)
+from OCP.TCollection import TCollection_ExtendedString
 from OCP.TColStd import TColStd_SequenceOfAsciiString
+from OCP.TDataStd import TDataStd_Name
+from OCP.TDF import TDF_Label
+from OCP.TDocStd import TDocStd_Document
 from OCP.TopAbs import TopAbs_FACE
 from OCP.TopExp import TopExp
+from OCP.TopLoc import TopLoc_Location
 from OCP.TopTools import TopTools_IndexedMapOfShape
+from OCP.XCAFApp import XCAFApp_Application
+from OCP.XCAFDoc import XCAFDoc_ColorSurf, XCAFDoc_DocumentTool
 
 from ..brep import BRep
-from ._brep_occ import _brep_from_occ, brep_to_occ, prepare_for_step
+from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step
 
 __all__ = ["LENGTH_UNITS", "read_iges", "read_step", "write_step"]
 
@@ -138,7 +178,10 @@ def read_step(path, unit: str | None = None) -> BRep:
     ``BRepBuilderAPI_NurbsConvert``), every edge a 3-D `NurbsCurve` and
     every use of an edge by a face a p-curve; see :mod:`jaxmorph.io._brep_occ`
     for numbering and orientation conventions.  ``BRep.name`` holds the
-    file's absolute path and ``BRep.unit`` the unit.
+    file's absolute path and ``BRep.unit`` the unit.  ``Face.name`` and
+    ``Face.colour`` hold the face's name and surface colour (RGB in [0, 1],
+    a solid's or shell's colour inherited) where the file has them, else
+    ``""`` and None.
 
     Raises:
         FileNotFoundError: no such file.
@@ -160,9 +203,11 @@ def read_step(path, unit: str | None = None) -> BRep:
         lengths = [names[0].Value(i).ToCString() for i in range(1, names[0].Length() + 1)]
         target = target or _file_unit(lengths, path, "STEP")
         reader.SetSystemLengthUnit(LENGTH_UNITS[target].mm)
-        shape = _transfer(reader, path, face_type=StepShape_FaceSurface)
+        scan = _scan_step(reader.Model())
+        shape = _transfer(reader, path, expected_faces=scan.faces)
+        tags_of = _face_tags(reader, scan)
     with _occ_errors(path, "converting the model"):
-        return _brep_from_occ(shape, target, str(path), stacklevel=3)
+        return _brep_from_occ(shape, target, str(path), stacklevel=3, tags_of=tags_of)
 
 
 def read_iges(path, unit: str | None = None) -> BRep:
@@ -240,14 +285,15 @@ def _scaled(shape, factor: float, path: Path):
         raise ValueError(f"{path}: OpenCASCADE could not scale the model to the unit: {exc}") from exc
 
 
-def _transfer(reader, path: Path, face_type: type | None = None):
+def _transfer(reader, path: Path, face_type: type | None = None, expected_faces: int | None = None):
     """Translate the file's roots; fail (ValueError) if nothing, or not every face, came through.
 
     ``face_type``: the class of the file's face entities (STEP:
     ``StepShape_FaceSurface``); when given, the faces translated are counted
     against them, since OCC drops an entity it cannot translate (and the
     solid around it) with no more than a message.  (``isinstance``, not
-    OCC's ``IsKind(name)``: that took 0.9 ms per entity.)
+    OCC's ``IsKind(name)``: that took 0.9 ms per entity.)  ``expected_faces``:
+    that count, when already known (:func:`_scan_step`).
     """
     try:
         n = reader.TransferRoots()
@@ -258,9 +304,12 @@ def _transfer(reader, path: Path, face_type: type | None = None):
     if shape is None or shape.IsNull():
         raise ValueError(f"{path}: the file has no shapes (no surfaces) that OpenCASCADE can translate"
                          + (f"; {fails}" if fails else ""))
-    if face_type is not None:
+    if expected_faces is None and face_type is not None:
         model = reader.Model()
-        expected = sum(1 for i in range(1, model.NbEntities() + 1) if isinstance(model.Value(i), face_type))
+        expected_faces = sum(1 for i in range(1, model.NbEntities() + 1)
+                             if isinstance(model.Value(i), face_type))
+    if expected_faces is not None:
+        expected = expected_faces
         faces = TopTools_IndexedMapOfShape()
         TopExp.MapShapes_s(shape, TopAbs_FACE, faces)
         if faces.Extent() < expected:
@@ -269,6 +318,128 @@ def _transfer(reader, path: Path, face_type: type | None = None):
                 + (f"; {fails}" if fails else "")
             )
     return shape
+
+
+class _Scan(NamedTuple):
+    faces: int  # face entities (StepShape_FaceSurface)
+    named: list  # (face entity, its name) for faces with a name
+    styled: list  # styled items (StepVisual_StyledItem and subtypes)
+
+
+def _scan_step(model) -> _Scan:
+    """One pass over a STEP model's entities: faces counted, named faces and styled items kept."""
+    faces, named, styled = 0, [], []
+    for i in range(1, model.NbEntities() + 1):
+        e = model.Value(i)
+        if isinstance(e, StepShape_FaceSurface):
+            faces += 1
+            name = e.Name()
+            if name is not None and name.Length():
+                with contextlib.suppress(UnicodeDecodeError):  # a name that is not UTF-8: ignored
+                    named.append((e, name.ToCString()))
+        elif isinstance(e, StepVisual_StyledItem):
+            styled.append(e)
+    return _Scan(faces, named, styled)
+
+
+def _face_tags(reader, scan: _Scan):
+    """``tags_of(face) -> (name, colour) | None`` for the translated faces; None if the file has neither.
+
+    Entities are mapped to shapes by the transfer process; faces are keyed
+    without their location (all instances of a part share its tags).  A
+    colour set on a solid, shell or compound goes to all its faces; faces
+    are coloured last, and over-riding styled items after plain ones, so
+    the most specific colour wins.
+    """
+    if not scan.named and not scan.styled:
+        return None
+    tp = reader.WS().TransferReader().TransientProcess()
+    keys, tags = TopTools_IndexedMapOfShape(), []
+    origin = TopLoc_Location()
+
+    def shape_of(entity):
+        try:
+            shape = STEPConstruct.FindShape_s(tp, entity)
+        except Exception:  # an entity OCC did not translate: no tag
+            return None
+        return None if shape is None or shape.IsNull() else shape
+
+    def tags_in(shape):
+        fmap = TopTools_IndexedMapOfShape()
+        TopExp.MapShapes_s(shape, TopAbs_FACE, fmap)
+        for i in range(1, fmap.Extent() + 1):
+            k = keys.Add(fmap(i).Located(origin))
+            if k > len(tags):
+                tags.append(["", None])
+            yield tags[k - 1]
+
+    for entity, name in scan.named:
+        shape = shape_of(entity)
+        for tag in tags_in(shape) if shape is not None else ():
+            tag[0] = name
+    coloured = []
+    for n, styled in enumerate(scan.styled):
+        colour = _surface_colour(styled)
+        if colour is None:
+            continue
+        try:
+            item = styled.Item()  # None when the item is not a representation item (AP242)
+        except Exception:
+            continue
+        shape = shape_of(item) if item is not None else None
+        if shape is not None:
+            rank = (int(shape.ShapeType()), isinstance(styled, StepVisual_OverRidingStyledItem), n)
+            coloured.append((rank, shape, colour))
+    for _, shape, colour in sorted(coloured, key=lambda c: c[0]):
+        for tag in tags_in(shape):
+            tag[1] = colour
+    if not tags:
+        return None
+
+    def tags_of(face):
+        k = keys.FindIndex(face.Located(origin))
+        return tuple(tags[k - 1]) if k else None
+
+    return tags_of
+
+
+def _surface_colour(styled) -> tuple[float, float, float] | None:
+    """The surface colour a styled item gives (the last fill-area colour, else rendering colour)."""
+    fill = render = None
+    for i in range(1, styled.NbStyles() + 1):
+        assignment = styled.StylesValue(i)
+        if assignment is None:
+            continue
+        for j in range(1, assignment.NbStyles() + 1):
+            usage = assignment.StylesValue(j).Value()
+            if not isinstance(usage, StepVisual_SurfaceStyleUsage) or usage.Style() is None:
+                continue
+            side = usage.Style()
+            for k in range(1, side.NbStyles() + 1):
+                element = side.StylesValue(k).Value()
+                if isinstance(element, StepVisual_SurfaceStyleFillArea) and element.FillArea() is not None:
+                    area = element.FillArea()
+                    for m in range(1, area.NbFillStyles() + 1):
+                        style = area.FillStylesValue(m).Value()
+                        if isinstance(style, StepVisual_FillAreaStyleColour):
+                            fill = _rgb(style.FillColour()) or fill
+                elif isinstance(element, StepVisual_SurfaceStyleRendering):
+                    render = _rgb(element.SurfaceColour()) or render
+    return fill or render
+
+
+def _rgb(colour) -> tuple[float, float, float] | None:
+    """A STEP colour as the file's (r, g, b), clamped to [0, 1]; None if OCC does not know it."""
+    if colour is None:
+        return None
+    if isinstance(colour, StepVisual_ColourRgb):
+        rgb = (colour.Red(), colour.Green(), colour.Blue())
+    else:  # e.g. DRAUGHTING_PRE_DEFINED_COLOUR('red')
+        decoded = Quantity_Color()
+        if not STEPConstruct_Styles.DecodeColor_s(colour, decoded):
+            return None
+        rgb = tuple(round(c, 9) for c in decoded.Values(Quantity_TOC_sRGB))  # 'red': 1, not 1 - 1e-16
+    return tuple(min(1.0, max(0.0, float(c))) for c in rgb)
 
 
 def _transfer_fails(reader, limit: int = 5) -> str:
@@ -306,7 +477,9 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     The topology is the BRep's (for a BRep read from a file: the source
     shape's, updated in place on a copy); tolerances are recomputed from the
     new geometry.  Lengths are written in ``brep.unit``, p-curves are kept
-    in the file.
+    in the file.  Face names and colours (``Face.name``, ``Face.colour``)
+    are written too (face entity names, surface-colour styled items), so
+    :func:`read_step` gives them back.
 
     Args:
         brep: the model.
@@ -331,14 +504,18 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such folder (writing {path.name})")
     with _occ_errors(path, "building the model's shape"):
-        shape = brep_to_occ(brep)
+        shape, faces = _brep_to_occ(brep)
         prepare_for_step(shape)
+    labels = [(occ, f.name, f.colour) for occ, f in zip(faces, brep.faces) if f.name or f.colour is not None]
 
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
         with _quiet():
-            _write_shape(shape, tmp, unit, path)
+            if labels:
+                _write_labelled_shape(shape, labels, tmp, unit, path)
+            else:
+                _write_shape(shape, tmp, unit, path)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -347,19 +524,65 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     return path
 
 
-def _write_shape(shape, tmp: str, unit: str, path: Path) -> None:
-    STEPControl_Controller.Init_s()  # before any static: Init_s resets them
+def _write_statics(unit: str) -> None:
     Interface_Static.SetCVal_s("write.step.unit", LENGTH_UNITS[unit].step)
     Interface_Static.SetIVal_s("write.surfacecurve.mode", 1)
     # the file's uncertainty: the least tolerance (-1).  With the default
     # (0, the average) OCC's reader re-fitted edges of test_pipe.step and
     # raised their tolerances by 10%; with -1 it kept them.
     Interface_Static.SetIVal_s("write.precision.mode", -1)
+
+
+def _write_shape(shape, tmp: str, unit: str, path: Path) -> None:
+    STEPControl_Controller.Init_s()  # before any static: Init_s resets them
+    _write_statics(unit)
     writer = STEPControl_Writer()
     writer.Model().SetLocalLengthUnit(LENGTH_UNITS[unit].mm)
     status = writer.Transfer(shape, STEPControl_AsIs)
     if status != IFSelect_ReturnStatus.IFSelect_RetDone:
         raise ValueError(f"{path}: OpenCASCADE could not translate the model to STEP ({status.name})")
+    status = writer.Write(tmp)
+    if status != IFSelect_ReturnStatus.IFSelect_RetDone:
+        raise OSError(f"{path}: OpenCASCADE could not write the file ({status.name})")
+
+
+def _write_labelled_shape(shape, labels, tmp: str, unit: str, path: Path) -> None:
+    """Write with OCC's XCAF writer: ``labels`` = (face, name, colour) become face names and colours.
+
+    The shape goes into an XCAF document as one (non-assembly) shape; each
+    labelled face gets a sub-shape label with a ``TDataStd_Name`` and an
+    ``XCAFDoc_ColorSurf`` colour (sRGB: written to the file as given).  A
+    located shape is stored by XCAF as a reference to an unlocated
+    prototype, whose faces are the located ones moved back.
+    """
+    STEPCAFControl_Controller.Init_s()  # before any static (it initialises STEPControl's too)
+    _write_statics(unit)
+    Interface_Static.SetIVal_s("write.stepcaf.subshapes.name", 1)
+    doc = TDocStd_Document(TCollection_ExtendedString("MDTV-XCAF"))
+    XCAFApp_Application.GetApplication_s().InitDocument(doc)
+    XCAFDoc_DocumentTool.SetLengthUnit_s(doc, LENGTH_UNITS[unit].mm / 1000.0)  # in metres
+    shapes = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    colours = XCAFDoc_DocumentTool.ColorTool_s(doc.Main())
+    top = shapes.AddShape(shape, False)
+    label, back = top, TopLoc_Location()
+    if shapes.IsReference_s(top):
+        label = TDF_Label()
+        shapes.GetReferredShape_s(top, label)
+        back = shape.Location().Inverted()
+    for face, name, colour in labels:
+        sub = shapes.AddSubShape(label, face.Moved(back))
+        if sub.IsNull():
+            raise ValueError(f"{path}: OpenCASCADE could not label a face of the model for STEP")
+        if name:
+            TDataStd_Name.Set_s(sub, TCollection_ExtendedString(name, True))  # UTF-8
+        if colour is not None:
+            colours.SetColor(sub, Quantity_Color(*colour, Quantity_TOC_sRGB), XCAFDoc_ColorSurf)
+    writer = STEPCAFControl_Writer()
+    writer.SetNameMode(True)
+    writer.SetColorMode(True)
+    writer.SetLayerMode(False)
+    if not writer.Transfer(doc, STEPControl_AsIs):
+        raise ValueError(f"{path}: OpenCASCADE could not translate the model to STEP")
     status = writer.Write(tmp)
     if status != IFSelect_ReturnStatus.IFSelect_RetDone:
         raise OSError(f"{path}: OpenCASCADE could not write the file ({status.name})")
