@@ -204,3 +204,20 @@ def test_two_dimensional_morph_for_airfoil_curves():
     curve = jm.NurbsCurve(out[:10], (0,) * 4 + tuple(np.linspace(0, 1, 8)[1:-1]) + (1,) * 4, 3)
     assert curve.evaluate(0.5).shape == (2,)
     del rng
+
+
+def test_symmetric_dof_gives_a_mirror_symmetric_morph():
+    """Handles mirrored about y = 0 with mirrored directions (one Dof) keep the shape symmetric."""
+    rng = np.random.default_rng(7)
+    half = rng.uniform([0.0, 0.2, -0.3], [1.0, 1.0, 0.3], (3, 3))
+    mirror = half * np.array([1.0, -1.0, 1.0])
+    handles = np.concatenate([half, mirror])
+    morph = MultiStepMorph([MorphStep(handles, "inverse_multiquadric", 1.0)])
+    up_and_out = np.array([0.0, 0.6, 0.8])
+    mirrored_dir = up_and_out * np.array([1.0, -1.0, 1.0])
+    dofs = [Dof(0, [k, k + 3], [up_and_out, mirrored_dir], scale=0.1) for k in range(3)]
+    space = DesignSpace(morph, dofs)
+    pts = rng.uniform([0, 0, -0.2], [1, 1, 0.2], (50, 3))
+    both = np.concatenate([pts, pts * np.array([1.0, -1.0, 1.0])])
+    out = np.asarray(morph(both, space.displacements(jnp.array([1.0, -0.5, 2.0]))).points)
+    np.testing.assert_allclose(out[50:], out[:50] * np.array([1.0, -1.0, 1.0]), atol=1e-12)

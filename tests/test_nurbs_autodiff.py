@@ -282,3 +282,27 @@ def test_both_surface_kernels_agree_under_autodiff(surface, monkeypatch):
     np.testing.assert_allclose(v1_, v0_, atol=1e-12 * scale)
     for a, b in zip(j0, j1):
         np.testing.assert_allclose(b, a, atol=1e-11 * max(1.0, np.abs(np.asarray(a)).max()))
+
+
+def test_clamped_eager_jit_vmap():
+    from nurbs_cases import random_knots
+
+    rng = np.random.default_rng(12)
+    curve = NurbsCurve(rng.normal(size=(7, 3)), random_knots(rng, 7, 3, clamped=False), 3,
+                       rng.uniform(0.5, 2.0, 7))
+    eager = curve.clamped()
+    jitted = jax.jit(lambda c: c.clamped())(curve)
+    assert jitted.knots == eager.knots
+    np.testing.assert_allclose(jitted.control_points, eager.control_points, atol=1e-14)
+    batch = jnp.stack([curve.control_points, curve.control_points + 1.0])
+    mapped = jax.vmap(lambda p: NurbsCurve(p, curve.knots, 3, curve.weights).clamped()
+                      .control_points)(batch)
+    np.testing.assert_allclose(mapped[1], np.asarray(eager.control_points) + 1.0, atol=1e-13)
+    surf = NurbsSurface(rng.normal(size=(6, 5, 3)), random_knots(rng, 6, 2, clamped=False),
+                        random_knots(rng, 5, 3, clamped=False), 2, 3)
+    s_eager = surf.clamped()
+    s_jit = jax.jit(lambda s: s.clamped())(surf)
+    np.testing.assert_allclose(s_jit.control_points, s_eager.control_points, atol=1e-14)
+    t = np.linspace(*surf.domain[0], 7)
+    w = np.linspace(*surf.domain[1], 7)
+    np.testing.assert_allclose(s_eager.evaluate(t, w), surf.evaluate(t, w), atol=1e-13)

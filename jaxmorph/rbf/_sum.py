@@ -67,15 +67,22 @@ def _rbf_sum_jvp(kernel, primals, tangents):
             x.shape[0], w.shape[1], n_q
         )
         jac_x = Aw[:, :, None] * x[:, None, :] - Awc
-        tangent = tangent + jnp.einsum("ida,ia->id", jac_x, dx)
+        # written out over the Q coordinates: an einsum here became a batched
+        # tiny matrix-vector product under jacfwd, several times slower
+        for a in range(n_q):
+            tangent = tangent + jac_x[:, :, a] * dx[:, a, None]
+    # the center and weight terms share one product: [B | K] @ [V ; dw], with
+    # B^a_ij = A_ij (c_ja - x_ia) and V^a_jd = w_jd dc_ja, since
+    # - sum_j A_ij w_jd (x_i - c_j) . dc_j = sum_a sum_j B^a_ij V^a_jd
+    blocks, factors = [], []
     if not _zero(dc):
-        # - sum_j A_ij w_jd (x_i - c_j) . dc_j = sum_a sum_j B^a_ij (w_jd dc_ja),
-        # B^a_ij = A_ij (c_ja - x_ia): one (N, M Q) x (M Q, D) product per tangent
-        B = jnp.concatenate([A * (c[None, :, a] - x[:, a, None]) for a in range(n_q)], axis=1)
-        V = jnp.concatenate([w * dc[:, a, None] for a in range(n_q)], axis=0)
-        tangent = tangent + B @ V
+        blocks += [A * (c[None, :, a] - x[:, a, None]) for a in range(n_q)]
+        factors += [w * dc[:, a, None] for a in range(n_q)]
     if not _zero(dw):
-        tangent = tangent + K @ dw
+        blocks.append(K)
+        factors.append(dw)
+    if blocks:
+        tangent = tangent + jnp.concatenate(blocks, axis=1) @ jnp.concatenate(factors, axis=0)
     if not _zero(dsigma):
         _, dK_ds = jax.jvp(lambda s: phi(r2, s), (sigma,), (jnp.ones_like(sigma),))
         tangent = tangent + (dK_ds @ w) * dsigma
