@@ -38,6 +38,14 @@ def test_info_errors_name_the_file(tmp_path, capsys):
     assert "notes.step" in capsys.readouterr().err
 
 
+def test_demo_into_an_existing_file_is_a_clear_error(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("x")
+    assert main(["demo", "--out", str(target), "--quiet"]) == 2
+    assert "taken" in capsys.readouterr().err
+    assert target.read_text() == "x"
+
+
 def test_no_command_prints_help(capsys):
     assert main([]) == 2
     assert "demo" in capsys.readouterr().out

@@ -221,3 +221,29 @@ def test_symmetric_dof_gives_a_mirror_symmetric_morph():
     both = np.concatenate([pts, pts * np.array([1.0, -1.0, 1.0])])
     out = np.asarray(morph(both, space.displacements(jnp.array([1.0, -0.5, 2.0]))).points)
     np.testing.assert_allclose(out[50:], out[:50] * np.array([1.0, -1.0, 1.0]), atol=1e-12)
+
+
+def test_bad_steps_are_refused_when_built():
+    H = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    with pytest.raises(ValueError, match=r"coincident handles: handles\[2\] and fixed\[0\]"):
+        MorphStep(H, "wendland_c2", 0.5, fixed=H[2:3])
+    with pytest.raises(ValueError, match=r"coincident handles: handles\[0\] and handles\[1\]"):
+        MorphStep(np.array([[0.0, 0, 0], [0, 0, 0]]), "inverse_multiquadric", 1.0)
+    for sigma in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="sigma must be a positive number"):
+            MorphStep(H, "wendland_c2", sigma)
+    with pytest.raises(ValueError, match="degree must be None, -1, 0 or 1"):
+        MorphStep(H, degree=5)
+    MorphStep(H, "thin_plate_spline", sigma=0.0)  # the thin-plate spline takes no sigma
+
+
+def test_bad_dofs_are_refused():
+    step = MorphStep(np.eye(3), "inverse_multiquadric", 1.0)
+    for handles, match in ((1.7, "handle indices must be ints"), (True, "handle indices must be ints"),
+                           ([1, 1], "handle listed twice")):
+        with pytest.raises(ValueError, match=match):
+            DesignSpace([step], [Dof(0, handles, "x")])
+    with pytest.raises(ValueError, match="scale must be finite"):
+        DesignSpace([step], [Dof(0, 0, "x", scale=np.nan)])
+    assert DesignSpace([step], [Dof(0, np.int64(2), "x")]).size == 1
+    assert DesignSpace([step], [Dof(0, np.array(2), "x")]).size == 1

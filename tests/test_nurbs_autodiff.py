@@ -306,3 +306,24 @@ def test_clamped_eager_jit_vmap():
     t = np.linspace(*surf.domain[0], 7)
     w = np.linspace(*surf.domain[1], 7)
     np.testing.assert_allclose(s_eager.evaluate(t, w), surf.evaluate(t, w), atol=1e-13)
+
+
+def test_parameter_derivative_at_domain_ends_and_knots(curve3, surface):
+    """jacfwd/jacrev at the domain ends and at knots equal the analytic (one-sided) derivative."""
+    lo, hi = curve3.domain
+    knots = [k for k in sorted(set(curve3.knots)) if lo <= k <= hi]
+    u = jnp.asarray(knots)
+    analytic = np.asarray(curve3.derivatives(u, 1)[:, 1])
+    fwd = np.asarray(jax.vmap(jax.jacfwd(curve3.evaluate))(u))
+    rev = np.asarray(jax.vmap(jax.jacrev(curve3.evaluate))(u))
+    scale = np.abs(analytic).max()
+    assert np.abs(fwd - analytic).max() <= 1e-12 * scale
+    assert np.abs(rev - analytic).max() <= 1e-12 * scale
+    (u0, u1), (v0, v1) = surface.domain
+    a = jnp.array([u0, u1, u0, u1])
+    b = jnp.array([v0, v0, v1, v1])
+    d = np.asarray(surface.derivatives(a, b, 1))
+    ju = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, 0))(a, b))
+    jv = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, 1))(a, b))
+    assert np.abs(ju - d[:, 1, 0]).max() <= 1e-12 * np.abs(d[:, 1, 0]).max()
+    assert np.abs(jv - d[:, 0, 1]).max() <= 1e-12 * np.abs(d[:, 0, 1]).max()

@@ -216,3 +216,20 @@ def test_reverse_mode_matches_forward_mode(data):
     h = 1e-6
     fd = (loss(centers, values, x, sigma + h) - loss(centers, values, x, sigma - h)) / (2 * h)
     np.testing.assert_allclose(grads[3], fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("kernel,second", [("wendland_c2", -20.0), ("wendland_c4", -56.0 / 3.0),
+                                           ("gaussian", -2.0), ("inverse_multiquadric", -1.0)])
+def test_second_derivatives_at_the_center_are_exact(kernel, second):
+    sigma = 0.8
+    phi = kernel_function(kernel)
+
+    def f(x):
+        return phi(jnp.sum(x**2), sigma)
+
+    H = np.asarray(jax.hessian(f)(jnp.zeros(3)))
+    np.testing.assert_allclose(H, np.eye(3) * second / sigma**2, rtol=1e-12, atol=1e-12)
+    # and continuous: finite differences of the gradient next to the center
+    x0 = jnp.array([1e-6, 0.0, 0.0])
+    fd = (jax.grad(f)(x0 + jnp.array([1e-8, 0, 0])) - jax.grad(f)(x0 - jnp.array([1e-8, 0, 0]))) / 2e-8
+    np.testing.assert_allclose(fd[0], second / sigma**2, rtol=1e-4)

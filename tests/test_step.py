@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import shutil
 import warnings
 from pathlib import Path
@@ -572,3 +573,19 @@ def test_top_level_names_are_lazy():
     assert {"read_step", "read_iges", "write_step"} <= set(dir(jaxmorph))
     with pytest.raises(AttributeError):
         jaxmorph.no_such_name  # noqa: B018
+
+
+def test_written_files_get_ordinary_permissions(originals, tmp_path):
+    """A new file gets 0o666 less the umask (not mkstemp's 0o600); a replaced file keeps its mode."""
+    _, brep = originals["filleted_box"]
+    umask = os.umask(0o022)
+    try:
+        new = write_step(brep, tmp_path / "new.step")
+        assert new.stat().st_mode & 0o777 == 0o644
+        old = tmp_path / "old.step"
+        old.write_text("x")
+        old.chmod(0o640)
+        write_step(brep, old)
+        assert old.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(umask)

@@ -78,8 +78,11 @@ class ContinuityReport:
 
     @property
     def max_g1_degrees(self) -> float:
+        """Largest G1 angle over the edges where it is defined (NaN if defined nowhere)."""
+        if not self.edges:
+            return 0.0
         values = [e.g1_degrees for e in self.edges if np.isfinite(e.g1_degrees)]
-        return max(values, default=0.0)
+        return max(values, default=float("nan"))
 
     def worst_g0(self) -> EdgeContinuity | None:
         return max(self.edges, key=lambda e: e.g0, default=None)
@@ -89,10 +92,16 @@ class ContinuityReport:
         unit = f" {self.unit}" if self.unit else ""
         if w is None:
             return "continuity: no shared edges"
+        undefined = sum(1 for e in self.edges if not np.isfinite(e.g1_degrees))
+        if undefined == len(self.edges):
+            angle = "angle between normals undefined (degenerate normals)"
+        else:
+            angle = f"max angle between normals {self.max_g1_degrees:.4g} deg"
+            if undefined:
+                angle += f" (undefined on {undefined} edge(s))"
         return (
             f"continuity over {len(self.edges)} shared edges: max G0 gap {self.max_g0:.3e}{unit} "
-            f"({self.max_g0_relative:.2e} of the diagonal, edge {w.edge}), "
-            f"max angle between normals {self.max_g1_degrees:.4g} deg"
+            f"({self.max_g0_relative:.2e} of the diagonal, edge {w.edge}), {angle}"
         )
 
 

@@ -7,8 +7,9 @@ upper surface that add a bump -- writes the morphed STEP, checks it with
 OpenCASCADE, draws a before/after picture with the handles, and writes
 ``report.json``.  The root and tip sections are held by fixed handles (zero
 displacement at their control points), so the planar root face and tip cap
-stay exactly where they are and the model stays watertight without any
-continuity repair.
+stay where they are (to about 1e-9 of the model size: the interpolation over
+many closely spaced fixed handles is not better conditioned than that) and
+the model stays watertight without any continuity repair.
 """
 
 from __future__ import annotations

@@ -124,12 +124,23 @@ class DesignSpace:
                 raise ValueError(f"{what} must be a Dof, got {type(dof).__name__}")
             if not 0 <= dof.step < len(self.steps):
                 raise ValueError(f"{what}: step {dof.step} out of range ({len(self.steps)} steps)")
-            handles = [dof.handles] if np.isscalar(dof.handles) else list(dof.handles)
+            raw = dof.handles
+            if isinstance(raw, np.ndarray) and raw.ndim == 0:
+                raw = raw.item()
+            handles = [raw] if np.isscalar(raw) else list(raw)
             if not handles:
                 raise ValueError(f"{what}: handles is empty")
+            for h in handles:
+                if isinstance(h, (bool, np.bool_)) or not isinstance(h, (int, np.integer)):
+                    raise ValueError(f"{what}: handle indices must be ints, got {h!r}")
+            handles = [int(h) for h in handles]
+            if len(set(handles)) != len(handles):
+                raise ValueError(f"{what}: handle listed twice in {handles}")
+            if not np.isfinite(dof.scale):
+                raise ValueError(f"{what}: scale must be finite, got {dof.scale!r}")
             n_h = self.steps[dof.step].n_handles
             for h in handles:
-                if not 0 <= int(h) < n_h:
+                if not 0 <= h < n_h:
                     raise ValueError(
                         f"{what}: handle {h} out of range (step {dof.step} has {n_h} handles)"
                     )

@@ -471,6 +471,16 @@ def _same_file(a: Path, b: str) -> bool:
         return False
 
 
+def _target_mode(path: Path) -> int:
+    """Permissions for a new output: those of the file it replaces, else 0o666 less the umask."""
+    try:
+        return path.stat().st_mode & 0o777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
 def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     """Write a `BRep` to a STEP file, geometry taken from its current arrays.
 
@@ -516,6 +526,7 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
                 _write_labelled_shape(shape, labels, tmp, unit, path)
             else:
                 _write_shape(shape, tmp, unit, path)
+        os.chmod(tmp, _target_mode(path))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -72,6 +72,10 @@ def select_faces(brep: BRep, deformable=None) -> tuple[int, ...]:
                 )
             chosen.update(found)
         else:
+            if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)):
+                raise ValueError(
+                    f"deformable: expected face numbers, names, colours or a predicate, got {item!r}"
+                )
             i = int(item)
             if not 0 <= i < n:
                 raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")

@@ -17,10 +17,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ..rbf import RBFInterpolator, kernel_function
+from ..rbf import RBFInterpolator, kernel_function, min_degree, needs_sigma
 
 __all__ = ["HandlePositions", "MorphResult", "MorphStep", "MultiStepMorph"]
 
@@ -74,6 +76,7 @@ class MorphStep(eqx.Module):
             raise ValueError(
                 f"fixed must have shape (m, {handles.shape[1]}) like the handles, got {fixed.shape}"
             )
+        _check_step(handles, fixed, kernel, sigma, degree)
         self.handles = handles
         self.fixed = fixed
         self.sigma = jnp.asarray(sigma, dtype=jnp.float64)
@@ -94,6 +97,38 @@ class MorphStep(eqx.Module):
         values = jnp.concatenate([displacements, jnp.zeros_like(passive_fixed)], axis=0)
         return RBFInterpolator(centers, values, kernel=self.kernel, sigma=self.sigma,
                                degree=self.degree)
+
+
+def _check_step(handles, fixed, kernel, sigma, degree) -> None:
+    """Checks made when the step is built (the fit itself runs inside jit, unchecked)."""
+    from scipy.spatial import cKDTree
+
+    if degree is not None and degree not in (-1, 0, 1):
+        raise ValueError(f"degree must be None, -1, 0 or 1, got {degree!r}")
+    if degree is not None and degree < min_degree(kernel):
+        raise ValueError(
+            f"kernel {kernel!r} needs a polynomial of degree >= {min_degree(kernel)}, got {degree}"
+        )
+    if isinstance(sigma, jax.core.Tracer) or isinstance(handles, jax.core.Tracer) or isinstance(
+        fixed, jax.core.Tracer
+    ):
+        return
+    if needs_sigma(kernel):
+        s = np.asarray(sigma, dtype=float)
+        if s.shape != () or not np.isfinite(s) or not s > 0:
+            raise ValueError(f"sigma must be a positive number, got {sigma!r}")
+    points = np.concatenate([np.asarray(handles), np.asarray(fixed)])
+    if not np.all(np.isfinite(points)):
+        raise ValueError("handles and fixed must be finite")
+    n = handles.shape[0]
+    span = float(np.ptp(points, axis=0).max()) if points.shape[0] > 1 else 1.0
+    pairs = sorted(cKDTree(points).query_pairs(1e-12 * max(span, 1e-300)))
+    if pairs:
+        def name(i):
+            return f"handles[{i}]" if i < n else f"fixed[{i - n}]"
+
+        shown = ", ".join(f"{name(i)} and {name(j)}" for i, j in pairs[:5])
+        raise ValueError(f"coincident handles: {shown}" + (" ..." if len(pairs) > 5 else ""))
 
 
 class MultiStepMorph(eqx.Module):

@@ -146,9 +146,15 @@ def _span_counts(kv: KnotVector) -> tuple[int, tuple[tuple[float, int], ...]]:
 
 
 def clamp_to_domain(u: Array, kv: KnotVector) -> Array:
-    """Clamp parameters into the domain (values outside take the end value)."""
+    """Clamp parameters into the domain (values outside take the end value).
+
+    Written with ``where`` rather than ``clip``: JAX splits the gradient of
+    ``clip`` in half when ``u`` ties with a bound, which made parameter
+    derivatives at the domain ends half their value.  Here d/du is 1 on the
+    closed domain and 0 strictly outside it.
+    """
     lo, hi = kv.domain
-    return jnp.clip(u, lo, hi)
+    return jnp.where((u >= lo) & (u <= hi), u, jnp.clip(u, lo, hi))
 
 
 def find_span_static(u: Array, kv: KnotVector) -> Array:

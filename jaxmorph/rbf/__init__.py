@@ -7,6 +7,7 @@ from ._kernels import COMPACT_KERNELS as COMPACT_KERNELS
 from ._kernels import KERNELS as KERNELS
 from ._kernels import kernel_function as kernel_function
 from ._kernels import min_degree as min_degree
+from ._kernels import needs_sigma as needs_sigma
 
 __all__ = [
     "COMPACT_KERNELS",
@@ -15,5 +16,6 @@ __all__ = [
     "kernel_function",
     "kernel_matrix",
     "min_degree",
+    "needs_sigma",
     "polynomial_matrix",
 ]

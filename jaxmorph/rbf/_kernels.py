@@ -21,6 +21,8 @@ name                       $\phi$                                            min
 posed for a conditionally positive definite kernel (-- : none needed).  The
 Wendland kernels have compact support: they vanish for ``r >= sigma``.
 ``wendland_c0`` has a kink at ``r = 0``; its gradient there is taken as 0.
+The C2 and C4 kernels have exact second derivatives at ``r = 0``
+(``-20 / sigma**2`` and ``-56 / (3 sigma**2)`` along any direction).
 """
 
 from __future__ import annotations
@@ -56,12 +58,27 @@ def _tps(r2, sigma):
     return jnp.where(positive, 0.5 * r2 * jnp.log(safe), 0.0)
 
 
-def _compact(poly: Callable[[Array], Array], power: int):
+def _compact(poly: Callable[[Array], Array], power: int, near_zero: tuple[float, ...] | None = None):
+    """A Wendland kernel ``(1 - q)_+^power * poly(q)``.
+
+    ``near_zero``: the kernel's expanded polynomial coefficients in q, used
+    for q < 1/2 with even powers taken from ``r2`` itself, so that second
+    derivatives at r = 0 are exact (through the safe square root they would
+    be 0); the factored form, accurate near q = 1, is used above.
+    """
+
     def phi(r2, sigma):
         q = _safe_sqrt(r2) / sigma
         inside = q < 1.0
         one_minus = jnp.where(inside, 1.0 - q, 0.0)
-        return jnp.where(inside, one_minus**power * poly(q), 0.0)
+        far = jnp.where(inside, one_minus**power * poly(q), 0.0)
+        if near_zero is None:
+            return far
+        q2 = r2 / sigma**2
+        even = sum(c * q2 ** (k // 2) for k, c in enumerate(near_zero) if k % 2 == 0)
+        odd = sum(c * q2 ** (k // 2) for k, c in enumerate(near_zero) if k % 2 == 1)
+        near = even + q * odd
+        return jnp.where(q < 0.5, near, far)
 
     return phi
 
@@ -72,8 +89,9 @@ KERNELS: dict[str, Callable[[Array, Array], Array]] = {
     "gaussian": _gaussian,
     "thin_plate_spline": _tps,
     "wendland_c0": _compact(lambda q: jnp.ones_like(q), 2),
-    "wendland_c2": _compact(lambda q: 1.0 + 4.0 * q, 4),
-    "wendland_c4": _compact(lambda q: (35.0 * q**2 + 18.0 * q + 3.0) / 3.0, 6),
+    "wendland_c2": _compact(lambda q: 1.0 + 4.0 * q, 4, (1.0, 0.0, -10.0, 20.0, -15.0, 4.0)),
+    "wendland_c4": _compact(lambda q: (35.0 * q**2 + 18.0 * q + 3.0) / 3.0, 6,
+                            (1.0, 0.0, -28.0 / 3.0, 0.0, 70.0, -448.0 / 3.0, 140.0, -64.0, 35.0 / 3.0)),
 }
 COMPACT_KERNELS = frozenset({"wendland_c0", "wendland_c2", "wendland_c4"})
 _MIN_DEGREE = {"thin_plate_spline": 1, "multiquadric": 0}
