@@ -22,6 +22,7 @@ from .morph import morph_brep as morph_brep  # noqa: E402
 from .nurbs import NurbsCurve as NurbsCurve  # noqa: E402
 from .nurbs import NurbsSurface as NurbsSurface  # noqa: E402
 from .rbf import RBFInterpolator as RBFInterpolator  # noqa: E402
+from .repair import G0Repair as G0Repair  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -31,6 +32,7 @@ __all__ = [
     "Cylindrical",
     "DesignSpace",
     "Dof",
+    "G0Repair",
     "MorphStep",
     "MultiStepMorph",
     "NurbsCurve",

@@ -5,6 +5,12 @@ so everything here works under ``jit``, ``vmap``, ``grad`` and ``jacfwd``.
 """
 
 from ._curve import NurbsCurve as NurbsCurve
+from ._elevate import elevate_curve as elevate_curve
+from ._elevate import elevate_surface as elevate_surface
+from ._elevate import elevated_knot_vector as elevated_knot_vector
+from ._elevate import refine_surface as refine_surface
+from ._elevate import refinement_matrix as refinement_matrix
+from ._knots import KnotVector as KnotVector
 from ._knots import basis_derivatives as basis_derivatives
 from ._knots import basis_functions as basis_functions
 from ._knots import find_span as find_span
@@ -13,7 +19,13 @@ from ._surface import NurbsSurface as NurbsSurface
 __all__ = [
     "NurbsCurve",
     "NurbsSurface",
+    "KnotVector",
     "basis_derivatives",
     "basis_functions",
+    "elevate_curve",
+    "elevate_surface",
+    "elevated_knot_vector",
     "find_span",
+    "refine_surface",
+    "refinement_matrix",
 ]

@@ -1,0 +1,149 @@
+"""Degree elevation and general refinement of B-splines as static linear maps.
+
+Raising the degree of a clamped B-spline by ``t`` (each distinct knot's
+multiplicity grows by ``t``, the end knots included) gives a space that
+contains the old one, so the old basis functions are exact linear
+combinations of the new ones.  The same holds for any refinement: a knot
+vector of degree ``p' >= p`` whose every interior knot of the old vector
+appears with multiplicity at least ``m + p' - p``.
+
+The matrix of those combinations depends only on the two knot vectors, so
+it is computed once with numpy: both bases are evaluated at Gauss points in
+every span of the new knot vector and the (overdetermined, exactly
+consistent) system is solved by least squares.  Applied to homogeneous
+control points it refines rational curves and surfaces as well; the
+result is differentiable in control points and weights.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from ._curve import NurbsCurve
+from ._knots import KnotVector, make_knot_vector
+from ._surface import NurbsSurface
+
+__all__ = [
+    "elevate_curve",
+    "elevate_surface",
+    "elevated_knot_vector",
+    "refine_surface",
+    "refinement_matrix",
+]
+
+
+def _basis_dense(u: np.ndarray, kv: KnotVector) -> np.ndarray:
+    """All ``n`` basis functions at ``u`` (numpy, The NURBS Book A2.2): ``(len(u), n)``."""
+    knots = np.asarray(kv.knots)
+    p, n = kv.degree, kv.n
+    lo, hi = kv.domain
+    u = np.clip(np.asarray(u, dtype=np.float64), lo, hi)
+    span = np.clip(np.searchsorted(knots, u, side="right") - 1, p, n - 1)
+    # the domain end belongs to the last non-empty span
+    while True:
+        empty = knots[span] == knots[span + 1]
+        if not empty.any():
+            break
+        span = np.where(empty, span - 1, span)
+    values = np.zeros((u.size, p + 1))
+    values[:, 0] = 1.0
+    left = np.zeros((u.size, p + 1))
+    right = np.zeros((u.size, p + 1))
+    for j in range(1, p + 1):
+        left[:, j] = u - knots[span + 1 - j]
+        right[:, j] = knots[span + j] - u
+        saved = np.zeros(u.size)
+        for r in range(j):
+            temp = values[:, r] / (right[:, r + 1] + left[:, j - r])
+            values[:, r] = saved + right[:, r + 1] * temp
+            saved = left[:, j - r] * temp
+        values[:, j] = saved
+    out = np.zeros((u.size, n))
+    rows = np.arange(u.size)
+    for a in range(p + 1):
+        out[rows, span - p + a] = values[:, a]
+    return out
+
+
+def elevated_knot_vector(kv: KnotVector, times: int) -> KnotVector:
+    """The knot vector of degree ``p + times``: every distinct knot gets ``times`` more copies."""
+    if isinstance(times, bool) or not isinstance(times, (int, np.integer)) or times < 0:
+        raise ValueError(f"times must be a non-negative int, got {times!r}")
+    if not kv.is_clamped:
+        raise ValueError("degree elevation needs a clamped knot vector (use .clamped() first)")
+    values, mults = kv.distinct()
+    knots = [k for k, m in zip(values, mults) for _ in range(m + int(times))]
+    n = len(knots) - kv.degree - int(times) - 1
+    return make_knot_vector(knots, kv.degree + int(times), n)
+
+
+@functools.lru_cache(maxsize=256)
+def refinement_matrix(old: KnotVector, new: KnotVector) -> np.ndarray:
+    """The ``(new.n, old.n)`` matrix ``M`` with ``N_old(u) = N_new(u) @ M`` on the domain.
+
+    Raises:
+        ValueError: when the domains differ or the new space does not
+            contain the old one (a missing knot, too low a degree).
+    """
+    if old.domain != new.domain:
+        raise ValueError(f"domains differ: {old.domain} and {new.domain}")
+    if new.degree < old.degree:
+        raise ValueError(f"new degree {new.degree} is lower than {old.degree}")
+    breaks = sorted(set(new.knots) | set(old.knots))
+    lo, hi = new.domain
+    breaks = [b for b in breaks if lo <= b <= hi]
+    x, _ = np.polynomial.legendre.leggauss(new.degree + 2)
+    x = 0.5 * (x + 1.0)
+    u = np.concatenate([a + (b - a) * x for a, b in zip(breaks[:-1], breaks[1:]) if b > a])
+    a_new = _basis_dense(u, new)
+    a_old = _basis_dense(u, old)
+    matrix, *_ = np.linalg.lstsq(a_new, a_old, rcond=None)
+    residual = np.abs(a_new @ matrix - a_old).max()
+    if residual > 1e-10:
+        raise ValueError(
+            f"the new knot vector does not contain the old B-spline space (residual {residual:.2e})"
+        )
+    # entries that are zero in exact arithmetic
+    matrix[np.abs(matrix) < 1e-15] = 0.0
+    return matrix
+
+
+def _check_times(times, name: str) -> int:
+    if isinstance(times, bool) or not isinstance(times, (int, np.integer)) or times < 0:
+        raise ValueError(f"{name} must be a non-negative int, got {times!r}")
+    return int(times)
+
+
+def elevate_curve(curve: NurbsCurve, times: int = 1) -> NurbsCurve:
+    """An equal curve of degree ``curve.degree + times`` (clamped first when needed)."""
+    times = _check_times(times, "times")
+    curve = curve.clamped()
+    if times == 0:
+        return curve
+    kv = elevated_knot_vector(curve.knot_vector, times)
+    return curve._apply(kv, refinement_matrix(curve.knot_vector, kv))
+
+
+def refine_surface(surface: NurbsSurface, knot_vector_u: KnotVector,
+                   knot_vector_v: KnotVector) -> NurbsSurface:
+    """An equal surface on finer knot vectors (higher degree and/or more knots).
+
+    The new knot vectors must span spaces containing the old ones on the
+    same domain (ValueError otherwise).
+    """
+    surface = surface.clamped()
+    mu = refinement_matrix(surface.knot_vector_u, knot_vector_u)
+    mv = refinement_matrix(surface.knot_vector_v, knot_vector_v)
+    return surface._apply(knot_vector_u, mu, knot_vector_v, mv)
+
+
+def elevate_surface(surface: NurbsSurface, times_u: int = 0, times_v: int = 0) -> NurbsSurface:
+    """An equal surface with degrees raised by ``times_u`` and ``times_v``."""
+    times_u = _check_times(times_u, "times_u")
+    times_v = _check_times(times_v, "times_v")
+    surface = surface.clamped()
+    kv_u = elevated_knot_vector(surface.knot_vector_u, times_u)
+    kv_v = elevated_knot_vector(surface.knot_vector_v, times_v)
+    return refine_surface(surface, kv_u, kv_v)

@@ -1,0 +1,318 @@
+r"""`G0Repair`: close the gaps a morph opens along shared edges (the paper, section 3.2, eq. 6).
+
+For a deformable face with morphed control points $\hat P$ and the morphed
+edge curves $\hat C$, the residual at the test points is
+
+$$r = R\,\hat P - E\,\hat Q ,$$
+
+with $R$ the face's rational basis at the stored p-curve points and $E$ the
+edge curves' basis at the test parameters (both fixed: computed once).
+The corrections of the selected control points Gamma are the minimum-norm
+least-squares solution $\delta P_\Gamma = -B^+ r$, $B = R_{:,\Gamma}$ (a
+pseudo-inverse by SVD with a relative cutoff, computed once), spread to the
+face's other control points by a Wendland-C0 RBF centred at the Gamma points
+with $\sigma = 4 \max |\delta P_\Gamma|$.  Since the spread moves control
+points that still touch the test points a little, the Gamma solve is
+repeated on the updated residual a fixed number of times (each pass is a
+product with the same $B^+$): the result is an exactly differentiable
+function of the morphed control points.
+
+The residual is taken in displacement form,
+$r = R(\hat P - P) - E(\hat Q - Q)$, i.e. the repaired model keeps the
+reference model's own (round-off sized) gaps; a zero morph then changes
+nothing, bit for bit.
+
+Notes:
+    A face can follow its edges only where its control points can: a
+    planar 2 x 2 cap cannot follow a morphed cubic section curve.  At
+    construction, each face is checked with smooth probe displacements
+    (monomials of degree 2-4): if the repaired gap between the test points
+    is not ``tolerance / gap_scale`` times the unrepaired one, the reference
+    face is refined (degree elevated to ``min_degree``, knots at the
+    p-curve images of the edge end points, then at the midpoints of the knot
+    spans where the probe gaps stay large) before any matrix is built.  The
+    refined model is ``G0Repair.reference``: morph that one.  ``report``
+    says what was done per face.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ..brep import BRep
+from ..nurbs import NurbsSurface
+from ..rbf import kernel_function
+from ._setup import FaceRefinement, build_problem, refine_face, sides_of
+
+__all__ = ["G0Repair"]
+
+
+def _select(brep: BRep, deformable) -> tuple[int, ...]:
+    n = len(brep.faces)
+    if deformable is None:
+        return tuple(range(n))
+    if callable(deformable):
+        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
+    if isinstance(deformable, (int, np.integer)):
+        deformable = [deformable]
+    out = set()
+    for i in deformable:
+        i = int(i)
+        if not 0 <= i < n:
+            raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
+        out.add(i)
+    return tuple(sorted(out))
+
+
+def _pad(a: np.ndarray, shape: tuple[int, ...], value=0) -> np.ndarray:
+    out = np.full(shape, value, dtype=a.dtype)
+    out[tuple(slice(0, s) for s in a.shape)] = a
+    return out
+
+
+def _rows(idx: Array, val: Array, x: Array) -> Array:
+    """``sum_k val[:, k] * x[idx[:, k]]`` written out over k (faster than gather + einsum)."""
+    out = val[:, 0, None] * x[idx[:, 0]]
+    for k in range(1, idx.shape[1]):
+        out = out + val[:, k, None] * x[idx[:, k]]
+    return out
+
+
+def _squared_distances(x: Array, y: Array) -> Array:
+    r2 = 0.0
+    for q in range(3):
+        r2 = r2 + (x[:, q, None] - y[None, :, q]) ** 2
+    return r2
+
+
+def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_idx, n_mask,
+                 n_passes: int):
+    """One (padded) face: the repaired control points (nP, 3)."""
+    target = _rows(e_idx, e_val, dQ)
+
+    def residual(D):
+        return _rows(r_idx, r_val, dP + D) - target
+
+    gm, nm = g_mask[:, None], n_mask[:, None]
+    dG = -(pinv @ residual(jnp.zeros_like(P))) * gm
+    s2 = jnp.max(jnp.sum(dG * dG, axis=-1))
+    moved = s2 > 0
+    sigma = jnp.where(moved, 4.0 * jnp.sqrt(jnp.where(moved, s2, 1.0)), 1.0)
+    phi = kernel_function("wendland_c0")
+    XG, XN = P[g_idx], P[n_idx]
+    both = g_mask[:, None] * g_mask[None, :]
+    A = jnp.where(both > 0, phi(_squared_distances(XG, XG), sigma), jnp.eye(XG.shape[0]))
+    A = A + 1e-12 * jnp.eye(XG.shape[0])  # coincident control points stay solvable
+    K = phi(_squared_distances(XN, XG), sigma) * n_mask[:, None] * g_mask[None, :]
+    lu = jsl.lu_factor(A)
+
+    def corrections(dG):
+        dN = jnp.where(moved, K @ jsl.lu_solve(lu, dG), 0.0) * nm
+        return jnp.zeros_like(P).at[g_idx].add(dG * gm).at[n_idx].add(dN)
+
+    for _ in range(n_passes):
+        dG = dG - (pinv @ residual(corrections(dG))) * gm
+    return P + corrections(dG)
+
+
+class G0Repair(eqx.Module):
+    """G0 repair of morphed B-Reps, built once on the reference model.
+
+    Args:
+        reference: the reference `BRep`.
+        deformable: faces that may be corrected: None (all), face numbers or
+            a predicate ``f(index, face) -> bool``.
+        tolerance: the G0 target, a fraction of the bounding-box diagonal.
+        gap_scale: the largest gap (fraction of the diagonal) morphs are
+            expected to open; the refinement policy asks every face to shrink
+            probe gaps by ``tolerance / gap_scale``.
+        refine: run the knot-insertion / degree-elevation policy.
+        min_degree: degree a face is elevated to when it must be refined.
+        max_rounds: refinement rounds per face at most.
+        max_control_points: no refinement round makes a face larger than this.
+        per_span, n_arc: test-point density (see ``edge_test_parameters``).
+        per_cell: test points per knot cell of the face crossed by a p-curve.
+        newton_steps: Gauss-Newton steps refining the p-curve parameters.
+        rcond: relative singular-value cutoff of the pseudo-inverse.
+        passes: Gamma re-solves after the RBF spreading.
+
+    Attributes:
+        reference: the (refined) reference model; morph this one.
+        report: one `FaceRefinement` per deformable face that has shared edges.
+        faces: the faces repaired.
+
+    Calling the repair on a morphed copy of ``reference`` (same shapes)
+    returns the repaired `BRep`; it is a pure function of the arrays (jit,
+    jacfwd and vjp work through it).
+    """
+
+    reference: BRep
+    P_ref: Float[Array, "f n 3"]
+    Q_ref: Float[Array, "m 3"]
+    r_idx: Int[Array, "f t k"]
+    r_val: Float[Array, "f t k"]
+    e_idx: Int[Array, "f t ke"]
+    e_val: Float[Array, "f t ke"]
+    pinv: Float[Array, "f g t"]
+    g_idx: Int[Array, "f g"]
+    g_mask: Float[Array, "f g"]
+    n_idx: Int[Array, "f o"]
+    n_mask: Float[Array, "f o"]
+    faces: tuple[int, ...] = eqx.field(static=True)
+    edges: tuple[int, ...] = eqx.field(static=True)
+    report: tuple[FaceRefinement, ...] = eqx.field(static=True)
+    ranks: tuple[int, ...] = eqx.field(static=True)
+    n_test_points: tuple[int, ...] = eqx.field(static=True)
+    tolerance: float = eqx.field(static=True)
+    passes: int = eqx.field(static=True)
+
+    def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *,
+                 gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
+                 max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
+                 n_arc: int = 24, per_cell: int = 4,
+                 newton_steps: int = 3, rcond: float = 1e-10, passes: int = 3):
+        if not isinstance(reference, BRep):
+            raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
+        if not tolerance > 0 or not gap_scale > 0:
+            raise ValueError(f"tolerance and gap_scale must be positive, got {tolerance}, {gap_scale}")
+        if per_cell not in range(1, 9):
+            raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
+        chosen = _select(reference, deformable)
+        shared = set(reference.shared_edges())
+        faces = tuple(f for f in chosen if any(
+            co.edge in shared and reference.edges[co.edge].curve is not None
+            for loop in reference.faces[f].loops for co in loop.coedges))
+        edges = tuple(sorted({co.edge for f in faces for loop in reference.faces[f].loops
+                              for co in loop.coedges if co.edge in shared
+                              and reference.edges[co.edge].curve is not None}))
+        curves = {e: reference.edges[e].curve for e in edges}
+        offset, start = {}, 0
+        for e in edges:
+            offset[e] = start
+            start += curves[e].control_points.shape[0]
+        all_q = np.concatenate([np.asarray(curves[e].control_points) for e in edges]) if edges \
+            else np.zeros((0, 3))
+
+        lo, hi = (np.asarray(a) for a in reference.bounding_box())
+        centre, half = 0.5 * (lo + hi), max(0.5 * float(np.linalg.norm(hi - lo)), 1e-300)
+        surfaces = list(f.surface for f in reference.faces)
+        report = []
+        for f in faces:
+            if refine:
+                s, rep = refine_face(reference, f, reduction=tolerance / gap_scale,
+                                     min_degree=min_degree, max_rounds=max_rounds,
+                                     max_control_points=max_control_points,
+                                     per_span=per_span, n_arc=n_arc, per_cell=per_cell, rcond=rcond,
+                                     edge_offset=offset, edge_curves=curves, all_q=all_q,
+                                     centre=centre, half=half)
+                if rep.refined:
+                    surfaces[f] = s
+                report.append(rep)
+        refined = reference.with_surfaces(surfaces)
+
+        problems = []
+        for f in faces:
+            sides = sides_of(refined, f, surfaces[f], per_span, n_arc, per_cell, newton_steps)
+            problems.append(build_problem(f, surfaces[f], sides, offset, curves, rcond))
+        nF = len(problems)
+        n_pts = [surfaces[f].control_points.shape[0] * surfaces[f].control_points.shape[1]
+                 for f in faces]
+        nP = max(n_pts, default=0) + 1  # the last row is always padding
+        nT = max((p.r_idx.shape[0] for p in problems), default=1)
+        kR = max((p.r_idx.shape[1] for p in problems), default=1)
+        kE = max((p.e_idx.shape[1] for p in problems), default=1)
+        nG = max((p.gamma.size for p in problems), default=1)
+        nO = max((p.others.size for p in problems), default=0) + 1
+        pad_p = nP - 1
+        self.P_ref = jnp.asarray(np.stack([
+            _pad(np.asarray(surfaces[f].control_points).reshape(-1, 3), (nP, 3)) for f in faces
+        ]) if nF else np.zeros((0, nP, 3)))
+        self.Q_ref = jnp.asarray(np.concatenate([all_q, np.zeros((1, 3))]))
+        self.r_idx = jnp.asarray(np.stack([_pad(p.r_idx, (nT, kR), pad_p) for p in problems])
+                                 if nF else np.zeros((0, nT, kR), int))
+        self.r_val = jnp.asarray(np.stack([_pad(p.r_val, (nT, kR)) for p in problems])
+                                 if nF else np.zeros((0, nT, kR)))
+        self.e_idx = jnp.asarray(np.stack([_pad(p.e_idx, (nT, kE), all_q.shape[0]) for p in problems])
+                                 if nF else np.zeros((0, nT, kE), int))
+        self.e_val = jnp.asarray(np.stack([_pad(p.e_val, (nT, kE)) for p in problems])
+                                 if nF else np.zeros((0, nT, kE)))
+        self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems])
+                                if nF else np.zeros((0, nG, nT)))
+        self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems])
+                                 if nF else np.zeros((0, nG), int))
+        self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems])
+                                  if nF else np.zeros((0, nG)))
+        self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems])
+                                 if nF else np.zeros((0, nO), int))
+        self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems])
+                                  if nF else np.zeros((0, nO)))
+        self.reference = refined
+        self.faces = faces
+        self.edges = edges
+        self.report = tuple(report)
+        self.ranks = tuple(p.rank for p in problems)
+        self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)
+        self.tolerance = float(tolerance)
+        self.passes = int(passes)
+
+    # -- calling ------------------------------------------------------------------
+
+    def _check(self, brep: BRep) -> None:
+        if not isinstance(brep, BRep):
+            raise ValueError(f"brep must be a BRep, got {type(brep).__name__}")
+        if len(brep.faces) != len(self.reference.faces):
+            raise ValueError(f"brep: {len(brep.faces)} faces, the reference has {len(self.reference.faces)}")
+        for f in self.faces:
+            a = brep.faces[f].surface.control_points.shape
+            b = self.reference.faces[f].surface.control_points.shape
+            if a != b:
+                raise ValueError(
+                    f"brep: face {f} has {a[:2]} control points, the (refined) reference {b[:2]}: "
+                    "morph G0Repair.reference, not the original model"
+                )
+
+    def _arrays(self, brep: BRep):
+        nP = self.P_ref.shape[1]
+        P = jnp.stack([jnp.pad(brep.faces[f].surface.control_points.reshape(-1, 3),
+                               ((0, nP - brep.faces[f].surface.control_points.shape[0]
+                                 * brep.faces[f].surface.control_points.shape[1]), (0, 0)))
+                       for f in self.faces])
+        Q = jnp.concatenate([brep.edges[e].curve.control_points for e in self.edges]
+                            + [jnp.zeros((1, 3))])
+        return P, Q
+
+    def __call__(self, brep: BRep) -> BRep:
+        """The repaired B-Rep (``brep``: a morphed copy of ``self.reference``)."""
+        self._check(brep)
+        if not self.faces:
+            return brep
+        P, Q = self._arrays(brep)
+        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 9 + (None,))
+        new = repair(P, P - self.P_ref, Q - self.Q_ref, self.r_idx, self.r_val, self.e_idx,
+                     self.e_val, self.pinv, self.g_idx, self.g_mask, self.n_idx, self.n_mask,
+                     self.passes)
+        surfaces = list(f.surface for f in brep.faces)
+        for k, f in enumerate(self.faces):
+            s = brep.faces[f].surface
+            nu, nv = s.control_points.shape[:2]
+            surfaces[f] = NurbsSurface(new[k, :nu * nv].reshape(nu, nv, 3), s.knots_u, s.knots_v,
+                                       s.degree_u, s.degree_v, s.weights)
+        return brep.with_surfaces(surfaces)
+
+    def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
+        """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points, minus the
+        reference's own (displacement form, as the repair sees it)."""
+        self._check(brep)
+        P, Q = self._arrays(brep)
+        dP, dQ = P - self.P_ref, Q - self.Q_ref
+
+        def one(dP, r_idx, r_val, e_idx, e_val):
+            r = _rows(r_idx, r_val, dP) - _rows(e_idx, e_val, dQ)
+            return jnp.max(jnp.linalg.norm(r, axis=-1))
+
+        return jax.vmap(one)(dP, self.r_idx, self.r_val, self.e_idx, self.e_val)

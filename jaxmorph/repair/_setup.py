@@ -1,0 +1,336 @@
+"""What `G0Repair` computes once, on the reference model (numpy, static).
+
+* test points: per shared edge, ``edge_test_parameters`` plus points in every
+  knot cell of the face that the p-curve crosses; per adjacent face, the
+  p-curve parameter refined by Gauss-Newton on ``|S(pc(s)) - C(t)|``;
+* per face: sparse basis rows of the surface at the p-curve points and of
+  the edge curves at ``t``, the selected control points Gamma and the
+  minimum-norm pseudo-inverse of ``B = R[:, Gamma]``;
+* the refinement policy: degree elevation and knot insertion of the
+  reference face until smooth probe displacements can be repaired.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+from scipy import sparse
+
+from ..brep import BRep, edge_test_parameters
+from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
+from ._basis import apply_rows, curve_rows, spans, surface_rows
+
+__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "refine_face", "sides_of"]
+
+
+@dataclass(frozen=True)
+class Side:
+    """One use of a shared edge by a face: test parameters on the edge and on the p-curve."""
+
+    edge: int
+    t: np.ndarray  # edge-curve parameters
+    s: np.ndarray  # p-curve parameters (refined by Newton)
+    uv: np.ndarray  # p-curve points (N, 2)
+
+
+@dataclass(frozen=True)
+class FaceRefinement:
+    """What the knot-insertion policy did to one face of the reference model.
+
+    Attributes:
+        face: face number.
+        degrees: (degree_u, degree_v) before and after: ``((p, q), (p', q'))``.
+        knots_u, knots_v: the knot values inserted (after any elevation).
+        control_points: number of control points before and after.
+        probe_reduction: worst ratio (repaired / unrepaired gap of smooth
+            probe displacements, at points between the test points) before
+            and after the refinement.
+        geometry_change: largest distance between the reference and the
+            refined surface at sample points (should be ~1e-15).
+    """
+
+    face: int
+    degrees: tuple[tuple[int, int], tuple[int, int]]
+    knots_u: tuple[float, ...]
+    knots_v: tuple[float, ...]
+    control_points: tuple[int, int]
+    probe_reduction: tuple[float, float]
+    geometry_change: float
+
+    @property
+    def refined(self) -> bool:
+        return self.control_points[1] != self.control_points[0]
+
+
+@dataclass(frozen=True)
+class FaceProblem:
+    """The static data of one face's G0 problem (numpy)."""
+
+    face: int
+    r_idx: np.ndarray  # (N, K) into the face's flattened control points
+    r_val: np.ndarray
+    e_idx: np.ndarray  # (N, KE) into the concatenated edge control points
+    e_val: np.ndarray
+    gamma: np.ndarray  # selected control points
+    others: np.ndarray  # the rest (RBF spreading)
+    pinv: np.ndarray  # (len(gamma), N)
+    rank: int
+
+
+_GAUSS = {k: 0.5 * (np.polynomial.legendre.leggauss(k)[0] + 1.0) for k in range(1, 9)}
+
+
+def _cell_parameters(surface: NurbsSurface, pcurve, lo: float, hi: float, per_cell: int,
+                     samples: int = 4096) -> np.ndarray:
+    """Gauss points in every interval of ``t`` over which the p-curve stays in one knot cell."""
+    t = np.linspace(lo, hi, samples + 1)
+    idx, val = curve_rows(pcurve, t)
+    uv = apply_rows(idx, val, np.asarray(pcurve.control_points))
+    nu, nv = surface.control_points.shape[:2]
+    cu = spans(uv[:, 0], surface.knots_u, surface.degree_u, nu)
+    cv = spans(uv[:, 1], surface.knots_v, surface.degree_v, nv)
+    cell = cu * (nv + 1) + cv
+    change = np.nonzero(np.diff(cell))[0]
+    bounds = np.concatenate([[lo], 0.5 * (t[change] + t[change + 1]), [hi]])
+    nodes = _GAUSS[per_cell]
+    a, b = bounds[:-1, None], bounds[1:, None]
+    return (a + (b - a) * nodes[None, :]).ravel()
+
+
+def _newton(surface: NurbsSurface, pcurve, target: np.ndarray, s: np.ndarray, lo: float, hi: float,
+            steps: int) -> np.ndarray:
+    """Gauss-Newton on ``|S(pc(s)) - target|`` (vectorised, JAX op by op), keeping improvements."""
+    with jax.disable_jit():
+        def gap_and_slope(s):
+            d = np.asarray(pcurve.derivatives(s, 1))
+            dS = np.asarray(surface.derivatives(d[:, 0, 0], d[:, 0, 1], 1))
+            g = dS[:, 0, 0] - target
+            slope = dS[:, 1, 0] * d[:, 1, 0:1] + dS[:, 0, 1] * d[:, 1, 1:2]
+            return g, slope
+
+        g, slope = gap_and_slope(s)
+        for _ in range(steps):
+            den = np.sum(slope * slope, -1)
+            step = np.where(den > 0, -np.sum(g * slope, -1) / np.where(den > 0, den, 1.0), 0.0)
+            s_new = np.clip(s + step, lo, hi)
+            g_new, slope_new = gap_and_slope(s_new)
+            better = np.linalg.norm(g_new, axis=-1) < np.linalg.norm(g, axis=-1)
+            s = np.where(better, s_new, s)
+            g = np.where(better[:, None], g_new, g)
+            slope = np.where(better[:, None], slope_new, slope)
+    return s
+
+
+def sides_of(brep: BRep, face: int, surface: NurbsSurface, per_span: int, n_arc: int, per_cell: int,
+             newton_steps: int) -> list[Side]:
+    """Test points of every shared, non-degenerate edge used by ``face`` (``surface``: its surface)."""
+    out = []
+    for loop in brep.faces[face].loops:
+        for co in loop.coedges:
+            e = brep.edges[co.edge]
+            if e.degenerate or not e.is_shared or e.curve is None:
+                continue
+            lo, hi = e.range
+            t = np.unique(np.concatenate([
+                edge_test_parameters(brep, co.edge, per_span, n_arc),
+                _cell_parameters(surface, co.pcurve, lo, hi, per_cell),
+            ]))
+            idx, val = curve_rows(e.curve, t)
+            target = apply_rows(idx, val, np.asarray(e.curve.control_points))
+            s = t.copy()
+            if newton_steps:
+                s = _newton(surface, co.pcurve, target, s, lo, hi, newton_steps)
+            idx, val = curve_rows(co.pcurve, s)
+            uv = apply_rows(idx, val, np.asarray(co.pcurve.control_points))
+            out.append(Side(co.edge, t, s, uv))
+    return out
+
+
+def _between(t: np.ndarray, fractions=(0.25, 0.5, 0.75)) -> np.ndarray:
+    a, b = t[:-1, None], t[1:, None]
+    return (a + (b - a) * np.asarray(fractions)[None, :]).ravel()
+
+
+def _uv_on(brep: BRep, face: int, edge: int, t: np.ndarray, which: int) -> np.ndarray:
+    refs = [r for r in brep.edges[edge].coedges if r.face == face]
+    pc = brep.coedge(refs[which]).pcurve
+    idx, val = curve_rows(pc, t)
+    return apply_rows(idx, val, np.asarray(pc.control_points))
+
+
+def _stack_rows(surface, sides, edge_offset, edge_curves):
+    """R rows at the sides' uv and E rows (global indices) at the sides' t."""
+    uv = np.concatenate([s.uv for s in sides])
+    r_idx, r_val = surface_rows(surface, uv[:, 0], uv[:, 1])
+    e_idx, e_val = [], []
+    for s in sides:
+        i, v = curve_rows(edge_curves[s.edge], s.t)
+        e_idx.append(i + edge_offset[s.edge])
+        e_val.append(v)
+    width = max(i.shape[1] for i in e_idx)
+    e_idx = np.concatenate([np.pad(i, ((0, 0), (0, width - i.shape[1])), constant_values=i[0, 0])
+                            for i in e_idx])
+    e_val = np.concatenate([np.pad(v, ((0, 0), (0, width - v.shape[1]))) for v in e_val])
+    return r_idx, r_val, e_idx, e_val
+
+
+def _dense(idx, val, n):
+    rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
+    return sparse.csr_matrix((val.ravel(), (rows, idx.ravel())), shape=(idx.shape[0], n))
+
+
+def _select(r_idx, r_val, n):
+    """Gamma: control points whose basis value at some test point is >= the mean non-zero value there."""
+    nnz = np.maximum((r_val > 0).sum(1, keepdims=True), 1)
+    mean = r_val.sum(1, keepdims=True) / nnz
+    chosen = np.unique(r_idx[r_val >= mean * (1.0 - 1e-12)])
+    others = np.setdiff1d(np.arange(n), chosen)
+    return chosen, others
+
+
+def build_problem(face: int, surface: NurbsSurface, sides: list[Side], edge_offset: dict,
+                  edge_curves: dict, rcond: float) -> FaceProblem:
+    n = surface.control_points.shape[0] * surface.control_points.shape[1]
+    r_idx, r_val, e_idx, e_val = _stack_rows(surface, sides, edge_offset, edge_curves)
+    gamma, others = _select(r_idx, r_val, n)
+    B = _dense(r_idx, r_val, n)[:, gamma].toarray()
+    u, sv, vt = np.linalg.svd(B, full_matrices=False)
+    keep = sv > rcond * sv[0] if sv.size else sv > 0
+    pinv = (vt[keep].T / sv[keep]) @ u[:, keep].T
+    return FaceProblem(face, r_idx, r_val, e_idx, e_val, gamma, others, pinv, int(keep.sum()))
+
+
+# -- the refinement policy -------------------------------------------------------------
+
+
+def _probe_fields(points: np.ndarray, centre: np.ndarray, half: float) -> np.ndarray:
+    """Smooth scalar probe displacements: monomials of degree 2-4 in normalised coordinates."""
+    x = (np.asarray(points) - centre) / half
+    cols = []
+    for a in range(5):
+        for b in range(5 - a):
+            for c in range(5 - a - b):
+                if 2 <= a + b + c <= 4:
+                    cols.append(x[:, 0] ** a * x[:, 1] ** b * x[:, 2] ** c)
+    return np.stack(cols, 1)
+
+
+def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, centre, half, rcond):
+    """Worst repaired/unrepaired probe-gap ratio between test points, and where it is too large."""
+    prob = build_problem(face, surface, sides, edge_offset, edge_curves, rcond)
+    pts = np.asarray(surface.control_points).reshape(-1, 3)
+    fp = _probe_fields(pts, centre, half)
+    fq = _probe_fields(all_q, centre, half)
+    r = apply_rows(prob.r_idx, prob.r_val, fp) - apply_rows(prob.e_idx, prob.e_val, fq)
+    dg = -prob.pinv @ r
+    v_idx, v_val, ve_idx, ve_val = _stack_rows(surface, checks, edge_offset, edge_curves)
+    before = apply_rows(v_idx, v_val, fp) - apply_rows(ve_idx, ve_val, fq)
+    corr = np.zeros_like(fp)
+    corr[prob.gamma] = dg
+    after = before + apply_rows(v_idx, v_val, corr)
+    scale = np.abs(before).max(0)
+    live = scale > 1e-12 * max(1.0, float(np.abs(fp).max()))
+    if not live.any():
+        return 0.0, np.zeros(before.shape[0], bool)
+    ratio = np.abs(after[:, live]) / scale[live]
+    return float(ratio.max()), ratio.max(1)
+
+
+def _insert_values(kv: KnotVector, values) -> KnotVector:
+    lo, hi = kv.domain
+    width = hi - lo
+    existing = sorted(set(kv.knots))
+    new = []
+    for x in sorted(set(float(v) for v in values)):
+        if not lo < x < hi:
+            continue
+        if min(abs(x - k) for k in existing + new) <= 1e-3 * width:
+            continue
+        new.append(x)
+    if not new:
+        return kv
+    knots = tuple(sorted(kv.knots + tuple(new)))
+    return KnotVector(knots, kv.degree, kv.n + len(new))
+
+
+def _span_midpoints(kv: KnotVector, u: np.ndarray) -> list[float]:
+    k = np.asarray(kv.knots)
+    s = np.unique(spans(u, kv.knots, kv.degree, kv.n))
+    return [0.5 * (k[i] + k[i + 1]) for i in s]
+
+
+def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max_rounds: int,
+                max_control_points: int,
+                per_span: int, n_arc: int, per_cell: int, rcond: float, edge_offset: dict,
+                edge_curves: dict, all_q: np.ndarray, centre: np.ndarray, half: float,
+                ) -> tuple[NurbsSurface, FaceRefinement]:
+    """Refine the reference surface of ``face`` until probe gaps shrink by ``reduction``."""
+    original = brep.faces[face].surface.clamped()
+    surface = original
+
+    def check(s):
+        sides = sides_of(brep, face, s, per_span, n_arc, per_cell, newton_steps=0)
+        checks = [Side(sd.edge, t, t, _uv_on(brep, face, sd.edge, t, 0)) for sd, t in
+                  ((sd, _between(sd.t)) for sd in sides)]
+        # a seam: the second use of the edge takes the second p-curve
+        seen: dict[int, int] = {}
+        fixed = []
+        for sd, ck in zip(sides, checks):
+            k = seen.get(sd.edge, 0)
+            seen[sd.edge] = k + 1
+            fixed.append(ck if k == 0 else Side(ck.edge, ck.t, ck.t, _uv_on(brep, face, ck.edge, ck.t, k)))
+        ratio, per_point = _probe(brep, face, s, sides, fixed, edge_offset, edge_curves, all_q,
+                                  centre, half, rcond)
+        uv = np.concatenate([c.uv for c in fixed])
+        return ratio, per_point, uv
+
+    ratio0, per_point, uv = check(surface)
+    ratio = ratio0
+    kv_u, kv_v = surface.knot_vector_u, surface.knot_vector_v
+    rounds = 0
+    while ratio > reduction and rounds < max_rounds:
+        rounds += 1
+        previous = (surface, ratio, per_point, uv, kv_u, kv_v)
+        if rounds == 1:
+            kv_u = elevated_knot_vector(kv_u, max(0, min_degree - kv_u.degree))
+            kv_v = elevated_knot_vector(kv_v, max(0, min_degree - kv_v.degree))
+            # the images of the edges' end points (vertices) become knots
+            ends = []
+            for loop in brep.faces[face].loops:
+                for co in loop.coedges:
+                    e = brep.edges[co.edge]
+                    lo, hi = e.range
+                    idx, val = curve_rows(co.pcurve, np.array([lo, hi]))
+                    ends.append(apply_rows(idx, val, np.asarray(co.pcurve.control_points)))
+            ends = np.concatenate(ends)
+            kv_u = _insert_values(kv_u, ends[:, 0])
+            kv_v = _insert_values(kv_v, ends[:, 1])
+        else:
+            bad = per_point > reduction
+            kv_u = _insert_values(kv_u, _span_midpoints(kv_u, uv[bad, 0]))
+            kv_v = _insert_values(kv_v, _span_midpoints(kv_v, uv[bad, 1]))
+        if kv_u.n * kv_v.n > max_control_points:
+            break
+        surface = refine_surface(original, kv_u, kv_v)
+        ratio, per_point, uv = check(surface)
+        if ratio > previous[1] and rounds > 1:  # refinement made it worse: keep the last one
+            surface, ratio, per_point, uv, kv_u, kv_v = previous
+            break
+    (u0, u1), (v0, v1) = original.domain
+    uu, vv = np.meshgrid(np.linspace(u0, u1, 23), np.linspace(v0, v1, 23), indexing="ij")
+    with jax.disable_jit():
+        change = float(np.abs(np.asarray(surface.evaluate(uu, vv))
+                              - np.asarray(original.evaluate(uu, vv))).max())
+    base = original.knot_vector_u, original.knot_vector_v
+    el_u = elevated_knot_vector(base[0], surface.degree_u - original.degree_u)
+    el_v = elevated_knot_vector(base[1], surface.degree_v - original.degree_v)
+    new_u = tuple(sorted(set(surface.knots_u) - set(el_u.knots)))
+    new_v = tuple(sorted(set(surface.knots_v) - set(el_v.knots)))
+    n0 = original.control_points.shape[0] * original.control_points.shape[1]
+    n1 = surface.control_points.shape[0] * surface.control_points.shape[1]
+    report = FaceRefinement(face, ((original.degree_u, original.degree_v),
+                                   (surface.degree_u, surface.degree_v)),
+                            new_u, new_v, (n0, n1), (ratio0, ratio), change)
+    return surface, report
