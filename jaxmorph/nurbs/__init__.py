@@ -14,6 +14,7 @@ from ._knots import KnotVector as KnotVector
 from ._knots import basis_derivatives as basis_derivatives
 from ._knots import basis_functions as basis_functions
 from ._knots import find_span as find_span
+from ._knots import local_basis_numpy as local_basis_numpy
 from ._surface import NurbsSurface as NurbsSurface
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "elevate_surface",
     "elevated_knot_vector",
     "find_span",
+    "local_basis_numpy",
     "refine_surface",
     "refinement_matrix",
 ]

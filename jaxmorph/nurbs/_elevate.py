@@ -22,7 +22,7 @@ import functools
 import numpy as np
 
 from ._curve import NurbsCurve
-from ._knots import KnotVector, make_knot_vector
+from ._knots import KnotVector, local_basis_numpy, make_knot_vector
 from ._surface import NurbsSurface
 
 __all__ = [
@@ -35,35 +35,12 @@ __all__ = [
 
 
 def _basis_dense(u: np.ndarray, kv: KnotVector) -> np.ndarray:
-    """All ``n`` basis functions at ``u`` (numpy, The NURBS Book A2.2): ``(len(u), n)``."""
-    knots = np.asarray(kv.knots)
-    p, n = kv.degree, kv.n
-    lo, hi = kv.domain
-    u = np.clip(np.asarray(u, dtype=np.float64), lo, hi)
-    span = np.clip(np.searchsorted(knots, u, side="right") - 1, p, n - 1)
-    # the domain end belongs to the last non-empty span
-    while True:
-        empty = knots[span] == knots[span + 1]
-        if not empty.any():
-            break
-        span = np.where(empty, span - 1, span)
-    values = np.zeros((u.size, p + 1))
-    values[:, 0] = 1.0
-    left = np.zeros((u.size, p + 1))
-    right = np.zeros((u.size, p + 1))
-    for j in range(1, p + 1):
-        left[:, j] = u - knots[span + 1 - j]
-        right[:, j] = knots[span + j] - u
-        saved = np.zeros(u.size)
-        for r in range(j):
-            temp = values[:, r] / (right[:, r + 1] + left[:, j - r])
-            values[:, r] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
-        values[:, j] = saved
-    out = np.zeros((u.size, n))
-    rows = np.arange(u.size)
-    for a in range(p + 1):
-        out[rows, span - p + a] = values[:, a]
+    """All ``n`` basis functions at ``u`` (numpy): ``(len(u), n)``."""
+    span, values = local_basis_numpy(u, kv.knots, kv.degree)
+    out = np.zeros((span.size, kv.n))
+    rows = np.arange(span.size)
+    for a in range(kv.degree + 1):
+        out[rows, span - kv.degree + a] = values[:, a]
     return out
 
 

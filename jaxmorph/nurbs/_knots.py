@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 __all__ = [
     "KnotVector",
+    "local_basis_numpy",
     "basis_derivatives",
     "basis_functions",
     "find_span",
@@ -372,6 +373,40 @@ def basis_derivatives(
     columns = (span - kv.degree)[..., None] + jnp.arange(kv.degree + 1)  # (..., p+1)
     onehot = columns[..., None] == jnp.arange(kv.n)  # (..., p+1, n)
     return jnp.einsum("...ki,...in->...kn", local, onehot.astype(local.dtype))
+
+
+def local_basis_numpy(u, knots, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Static (numpy) counterpart of the basis evaluation, for precomputed rows.
+
+    Returns ``(span, values)``: the span index of every parameter (clamped
+    to the domain; the domain end lies in the last non-empty span) and the
+    ``degree + 1`` non-zero basis functions ``N_{span - p + a}`` there
+    (The NURBS Book A2.2), shapes ``(N,)`` and ``(N, degree + 1)``.
+    """
+    k = np.asarray(knots, dtype=np.float64)
+    p = int(degree)
+    n = k.size - p - 1
+    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[p], k[n])
+    span = np.clip(np.searchsorted(k, u, side="right") - 1, p, n - 1)
+    while True:
+        empty = k[span] == k[span + 1]
+        if not empty.any():
+            break
+        span = np.where(empty, span - 1, span)
+    values = np.zeros((u.size, p + 1))
+    values[:, 0] = 1.0
+    left = np.zeros((u.size, p + 1))
+    right = np.zeros((u.size, p + 1))
+    for j in range(1, p + 1):
+        left[:, j] = u - k[span + 1 - j]
+        right[:, j] = k[span + j] - u
+        saved = np.zeros(u.size)
+        for r in range(j):
+            temp = values[:, r] / (right[:, r + 1] + left[:, j - r])
+            values[:, r] = saved + right[:, r + 1] * temp
+            saved = left[:, j - r] * temp
+        values[:, j] = saved
+    return span, values
 
 
 def _check_order(order: int) -> int:

@@ -12,42 +12,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..nurbs import NurbsCurve, NurbsSurface
+from ..nurbs import NurbsCurve, NurbsSurface, local_basis_numpy
 
 __all__ = ["curve_rows", "local_basis", "spans", "surface_rows"]
 
 
 def spans(u: np.ndarray, knots: tuple[float, ...], degree: int, n: int) -> np.ndarray:
     """Knot span index of every parameter (the domain end in the last non-empty span)."""
-    k = np.asarray(knots)
-    u = np.clip(np.asarray(u, dtype=np.float64), k[degree], k[n])
-    span = np.clip(np.searchsorted(k, u, side="right") - 1, degree, n - 1)
-    while True:
-        empty = k[span] == k[span + 1]
-        if not empty.any():
-            return span
-        span = np.where(empty, span - 1, span)
+    return local_basis_numpy(u, knots, degree)[0]
 
 
 def local_basis(u, knots, degree: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """``(span, values)``: the ``degree + 1`` non-zero basis functions (A2.2), vectorised."""
-    k = np.asarray(knots)
-    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[degree], k[n])
-    span = spans(u, knots, degree, n)
-    values = np.zeros((u.size, degree + 1))
-    values[:, 0] = 1.0
-    left = np.zeros((u.size, degree + 1))
-    right = np.zeros((u.size, degree + 1))
-    for j in range(1, degree + 1):
-        left[:, j] = u - k[span + 1 - j]
-        right[:, j] = k[span + j] - u
-        saved = np.zeros(u.size)
-        for r in range(j):
-            temp = values[:, r] / (right[:, r + 1] + left[:, j - r])
-            values[:, r] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
-        values[:, j] = saved
-    return span, values
+    if len(knots) != n + degree + 1:
+        raise ValueError(f"knots: expected {n + degree + 1} values for n = {n}, got {len(knots)}")
+    return local_basis_numpy(u, knots, degree)
 
 
 def curve_rows(curve: NurbsCurve, t) -> tuple[np.ndarray, np.ndarray]:
