@@ -30,6 +30,7 @@ __all__ = [
     "naca4",
     "naca4_wire",
     "plate_with_holes",
+    "three_handle_morph",
     "wing_body",
 ]
 
@@ -125,3 +126,13 @@ def plate_with_holes(n: int = 10, pitch: float = 1.0, radius: float = 0.3,
     pts = [((i + 0.5) * pitch - size / 2, (j + 0.5) * pitch - size / 2) for i in range(n) for j in range(n)]
     return cq.Workplane().box(size, size, thickness).faces(">Z").workplane().pushPoints(pts).hole(
         2 * radius).val()
+
+
+def three_handle_morph(brep):
+    """A one-step inverse-multiquadric morph with three handles around a model (for tests)."""
+    import jaxmorph as jm
+
+    lo, hi = (np.asarray(a) for a in brep.bounding_box())
+    handles = np.array([[lo[0] - 1, hi[1] + 0.5, lo[2] - 1], [hi[0] + 1, hi[1] + 0.5, hi[2] + 1],
+                        [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] + 0.3]])
+    return jm.MultiStepMorph([jm.MorphStep(handles, "inverse_multiquadric", 2.0)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import models
 import numpy as np
 import pytest
 
@@ -19,10 +20,7 @@ def wing():
 
 @pytest.fixture(scope="module")
 def morph(wing):
-    lo, hi = (np.asarray(a) for a in wing.bounding_box())
-    handles = np.array([[lo[0] - 1, hi[1] + 0.5, lo[2] - 1], [hi[0] + 1, hi[1] + 0.5, hi[2] + 1],
-                        [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] + 0.3]])
-    return jm.MultiStepMorph([jm.MorphStep(handles, "inverse_multiquadric", 2.0)])
+    return models.three_handle_morph(wing)
 
 
 def _largest_face(brep):

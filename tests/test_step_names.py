@@ -138,10 +138,7 @@ def wing(wing_file):
 
 @pytest.fixture(scope="module")
 def morph(wing):
-    lo, hi = (np.asarray(a) for a in wing.bounding_box())
-    handles = np.array([[lo[0] - 1, hi[1] + 0.5, lo[2] - 1], [hi[0] + 1, hi[1] + 0.5, hi[2] + 1],
-                        [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] + 0.3]])
-    return jm.MultiStepMorph([jm.MorphStep(handles, "inverse_multiquadric", 2.0)])
+    return models.three_handle_morph(wing)
 
 
 D = [np.array([[0, 0, 0.1], [0.0, 0.05, 0], [0, 0, 0.02]])]

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ..rbf import RBFInterpolator, kernel_function, min_degree, needs_sigma
+from ..rbf import RBFInterpolator, coincident_pairs, kernel_function, min_degree, needs_sigma
 
 __all__ = ["HandlePositions", "MorphResult", "MorphStep", "MultiStepMorph"]
 
@@ -101,8 +101,6 @@ class MorphStep(eqx.Module):
 
 def _check_step(handles, fixed, kernel, sigma, degree) -> None:
     """Checks made when the step is built (the fit itself runs inside jit, unchecked)."""
-    from scipy.spatial import cKDTree
-
     if degree is not None and degree not in (-1, 0, 1):
         raise ValueError(f"degree must be None, -1, 0 or 1, got {degree!r}")
     if degree is not None and degree < min_degree(kernel):
@@ -121,8 +119,7 @@ def _check_step(handles, fixed, kernel, sigma, degree) -> None:
     if not np.all(np.isfinite(points)):
         raise ValueError("handles and fixed must be finite")
     n = handles.shape[0]
-    span = float(np.ptp(points, axis=0).max()) if points.shape[0] > 1 else 1.0
-    pairs = sorted(cKDTree(points).query_pairs(1e-12 * max(span, 1e-300)))
+    pairs = coincident_pairs(points)
     if pairs:
         def name(i):
             return f"handles[{i}]" if i < n else f"fixed[{i - n}]"

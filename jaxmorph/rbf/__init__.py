@@ -1,6 +1,7 @@
 """Radial basis functions: kernels with safe gradients and `RBFInterpolator`."""
 
 from ._interpolator import RBFInterpolator as RBFInterpolator
+from ._interpolator import coincident_pairs as coincident_pairs
 from ._interpolator import kernel_matrix as kernel_matrix
 from ._interpolator import polynomial_matrix as polynomial_matrix
 from ._kernels import COMPACT_KERNELS as COMPACT_KERNELS
@@ -13,6 +14,7 @@ __all__ = [
     "COMPACT_KERNELS",
     "KERNELS",
     "RBFInterpolator",
+    "coincident_pairs",
     "kernel_function",
     "kernel_matrix",
     "min_degree",

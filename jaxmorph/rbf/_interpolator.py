@@ -12,7 +12,7 @@ from jaxtyping import Array, ArrayLike, Float
 from ._kernels import kernel_function, min_degree, needs_sigma
 from ._sum import rbf_sum, squared_distances
 
-__all__ = ["RBFInterpolator", "kernel_matrix", "polynomial_matrix"]
+__all__ = ["RBFInterpolator", "coincident_pairs", "kernel_matrix", "polynomial_matrix"]
 
 # Kernel-matrix entries per evaluation chunk: 2**23 float64 = 64 MB.
 _CHUNK_ENTRIES = 2**23
@@ -38,12 +38,17 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def _check_coincident(centers: np.ndarray, name: str = "centers") -> None:
+def coincident_pairs(points) -> list[tuple[int, int]]:
+    """Index pairs (i < j) of points closer than 1e-12 of the set's extent (sorted)."""
     from scipy.spatial import cKDTree
 
-    span = float(np.ptp(centers, axis=0).max()) if centers.shape[0] > 1 else 1.0
-    tol = 1e-12 * max(span, 1e-300)
-    pairs = sorted(cKDTree(centers).query_pairs(tol))
+    points = np.asarray(points, dtype=np.float64)
+    span = float(np.ptp(points, axis=0).max()) if points.shape[0] > 1 else 1.0
+    return sorted(cKDTree(points).query_pairs(1e-12 * max(span, 1e-300)))
+
+
+def _check_coincident(centers: np.ndarray, name: str = "centers") -> None:
+    pairs = coincident_pairs(centers)
     if pairs:
         shown = ", ".join(f"({i}, {j})" for i, j in pairs[:10])
         more = f" and {len(pairs) - 10} more" if len(pairs) > 10 else ""
