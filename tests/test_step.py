@@ -589,3 +589,25 @@ def test_written_files_get_ordinary_permissions(originals, tmp_path):
         assert old.stat().st_mode & 0o777 == 0o640
     finally:
         os.umask(umask)
+
+
+_WING_BODY_PCURVE = pytest.mark.xfail(strict=True, reason=(
+    "known defect (issue 3 left open): after the round trip the body's p-curve at the wing "
+    "junction is 9.9e-6 from the edge curve at the same parameter (3.5e-6 before), while the "
+    "edge curve is within 2.2e-7 of the surface and OCC reports a tolerance of 1.2e-7"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n if n != "wing_body" else pytest.param(n, marks=_WING_BODY_PCURVE)
+                                  for n in MODELS])
+def test_round_trip_keeps_continuity(originals, round_trips, name):
+    """continuity() on every model, before and after the STEP round trip."""
+    _, brep = originals[name]
+    _, _, again = round_trips[name]
+    before, after = jaxmorph.continuity(brep), jaxmorph.continuity(again)
+    assert len(after.edges) == len(before.edges)
+    # watertight as read (the wing-body's boolean left 5e-6 edge tolerances in its input)
+    assert before.max_g0_relative <= 1e-6
+    assert abs(after.max_g0 - before.max_g0) <= 1e-9 * before.diagonal
+    if np.isfinite(before.max_g1_degrees):
+        assert after.max_g1_degrees == pytest.approx(before.max_g1_degrees, abs=1e-6)
