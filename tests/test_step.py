@@ -310,7 +310,9 @@ def test_round_trip_edge_tolerances(originals, round_trips, name):
     # what OCC reads back, edge by matching edge
     tol, tol_source, distance = matched_tolerances(brep.source.shape, occ_shape)
     assert distance.max() <= 1e-9 * float(brep.diagonal())
-    assert np.all(tol <= np.maximum(1e-7, 1.01 * tol_source))
+    # STEP holds no edge tolerances: OCC's reader measures each edge again and
+    # adds its own margin (up to 10% seen on test_pipe.step's caps)
+    assert np.all(tol <= np.maximum(1e-7, 1.1 * tol_source))
     # the conversion to NURBS kept the input's tolerance level
     assert source.max() <= max(1e-7, 1.01 * edge_tolerances(original).max())
 
@@ -591,15 +593,8 @@ def test_written_files_get_ordinary_permissions(originals, tmp_path):
         os.umask(umask)
 
 
-_WING_BODY_PCURVE = pytest.mark.xfail(strict=True, reason=(
-    "known defect (issue 3 left open): after the round trip the body's p-curve at the wing "
-    "junction is 9.9e-6 from the edge curve at the same parameter (3.5e-6 before), while the "
-    "edge curve is within 2.2e-7 of the surface and OCC reports a tolerance of 1.2e-7"))
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n if n != "wing_body" else pytest.param(n, marks=_WING_BODY_PCURVE)
-                                  for n in MODELS])
+@pytest.mark.parametrize("name", MODELS)
 def test_round_trip_keeps_continuity(originals, round_trips, name):
     """continuity() on every model, before and after the STEP round trip."""
     _, brep = originals[name]

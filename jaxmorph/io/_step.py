@@ -538,10 +538,16 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
 def _write_statics(unit: str) -> None:
     Interface_Static.SetCVal_s("write.step.unit", LENGTH_UNITS[unit].step)
     Interface_Static.SetIVal_s("write.surfacecurve.mode", 1)
-    # the file's uncertainty: the least tolerance (-1).  With the default
-    # (0, the average) OCC's reader re-fitted edges of test_pipe.step and
-    # raised their tolerances by 10%; with -1 it kept them.
-    Interface_Static.SetIVal_s("write.precision.mode", -1)
+    # The file's uncertainty: the largest tolerance (1).  STEP stores no
+    # per-edge tolerance, so OCC's reader starts every edge at the file's
+    # uncertainty and re-fits (BRepLib::SameParameter) the p-curves of any
+    # edge whose measured deviation exceeds it.  That re-fit made things
+    # worse: the default (0, the average) raised test_pipe.step's edge
+    # tolerances by 10%, and with the least tolerance (-1) the wing-body's
+    # junction p-curve on the body went from 3.5e-6 to 9.9e-6 off its edge
+    # curve.  With the largest tolerance no p-curve is re-fitted; the reader
+    # still sets each edge's tolerance from its own measurement.
+    Interface_Static.SetIVal_s("write.precision.mode", 1)
 
 
 def _write_shape(shape, tmp: str, unit: str, path: Path) -> None:
