@@ -10,12 +10,11 @@ edge curves' basis at the test parameters (both fixed: computed once).
 The corrections of the selected control points Gamma are the minimum-norm
 least-squares solution $\delta P_\Gamma = -B^+ r$, $B = R_{:,\Gamma}$ (a
 pseudo-inverse by SVD with a relative cutoff, computed once), spread to the
-face's other control points by a Wendland-C0 RBF centred at the Gamma points
-with $\sigma = 4 \max |\delta P_\Gamma|$.  Since the spread moves control
-points that still touch the test points a little, the Gamma solve is
-repeated on the updated residual a fixed number of times (each pass is a
-product with the same $B^+$): the result is an exactly differentiable
-function of the morphed control points.
+face's control points that touch no test point by a Wendland-C0 RBF centred
+at the Gamma points with $\sigma = 4 \max |\delta P_\Gamma|$ (points that
+touch a test point but are not in Gamma stay put, so the spreading cannot
+reopen the gaps).  The result is an exactly differentiable function of the
+morphed control points.
 
 The residual is taken in displacement form,
 $r = R(\hat P - P) - E(\hat Q - Q)$, i.e. the repaired model keeps the
@@ -90,16 +89,11 @@ def _squared_distances(x: Array, y: Array) -> Array:
     return r2
 
 
-def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_idx, n_mask,
-                 n_passes: int):
+def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_idx, n_mask):
     """One (padded) face: the repaired control points (nP, 3)."""
-    target = _rows(e_idx, e_val, dQ)
-
-    def residual(D):
-        return _rows(r_idx, r_val, dP + D) - target
-
+    residual = _rows(r_idx, r_val, dP) - _rows(e_idx, e_val, dQ)
     gm, nm = g_mask[:, None], n_mask[:, None]
-    dG = -(pinv @ residual(jnp.zeros_like(P))) * gm
+    dG = -(pinv @ residual) * gm
     s2 = jnp.max(jnp.sum(dG * dG, axis=-1))
     moved = s2 > 0
     sigma = jnp.where(moved, 4.0 * jnp.sqrt(jnp.where(moved, s2, 1.0)), 1.0)
@@ -111,13 +105,8 @@ def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_i
     K = phi(_squared_distances(XN, XG), sigma) * n_mask[:, None] * g_mask[None, :]
     lu = jsl.lu_factor(A)
 
-    def corrections(dG):
-        dN = jnp.where(moved, K @ jsl.lu_solve(lu, dG), 0.0) * nm
-        return jnp.zeros_like(P).at[g_idx].add(dG * gm).at[n_idx].add(dN)
-
-    for _ in range(n_passes):
-        dG = dG - (pinv @ residual(corrections(dG))) * gm
-    return P + corrections(dG)
+    dN = jnp.where(moved, K @ jsl.lu_solve(lu, dG), 0.0) * nm
+    return P + jnp.zeros_like(P).at[g_idx].add(dG * gm).at[n_idx].add(dN)
 
 
 class G0Repair(eqx.Module):
@@ -139,7 +128,6 @@ class G0Repair(eqx.Module):
         per_cell: test points per knot cell of the face crossed by a p-curve.
         newton_steps: Gauss-Newton steps refining the p-curve parameters.
         rcond: relative singular-value cutoff of the pseudo-inverse.
-        passes: Gamma re-solves after the RBF spreading.
 
     Attributes:
         reference: the (refined) reference model; morph this one.
@@ -169,13 +157,12 @@ class G0Repair(eqx.Module):
     ranks: tuple[int, ...] = eqx.field(static=True)
     n_test_points: tuple[int, ...] = eqx.field(static=True)
     tolerance: float = eqx.field(static=True)
-    passes: int = eqx.field(static=True)
 
     def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *,
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
-                 newton_steps: int = 3, rcond: float = 1e-10, passes: int = 3):
+                 newton_steps: int = 3, rcond: float = 1e-10):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
@@ -258,7 +245,6 @@ class G0Repair(eqx.Module):
         self.ranks = tuple(p.rank for p in problems)
         self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)
         self.tolerance = float(tolerance)
-        self.passes = int(passes)
 
     # -- calling ------------------------------------------------------------------
 
@@ -292,10 +278,9 @@ class G0Repair(eqx.Module):
         if not self.faces:
             return brep
         P, Q = self._arrays(brep)
-        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 9 + (None,))
+        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 9)
         new = repair(P, P - self.P_ref, Q - self.Q_ref, self.r_idx, self.r_val, self.e_idx,
-                     self.e_val, self.pinv, self.g_idx, self.g_mask, self.n_idx, self.n_mask,
-                     self.passes)
+                     self.e_val, self.pinv, self.g_idx, self.g_mask, self.n_idx, self.n_mask)
         surfaces = list(f.surface for f in brep.faces)
         for k, f in enumerate(self.faces):
             s = brep.faces[f].surface

@@ -182,11 +182,19 @@ def _dense(idx, val, n):
 
 
 def _select(r_idx, r_val, n):
-    """Gamma: control points whose basis value at some test point is >= the mean non-zero value there."""
+    """Gamma and the spreading targets.
+
+    Gamma: control points whose basis value at some test point is >= the mean
+    non-zero value there.  Spreading targets: the control points with no
+    basis value at any test point, so the spreading cannot reopen the gaps
+    the Gamma solve closed (moving points that touch the test points left
+    20x the least-squares residual there on the filleted box).
+    """
     nnz = np.maximum((r_val > 0).sum(1, keepdims=True), 1)
     mean = r_val.sum(1, keepdims=True) / nnz
     chosen = np.unique(r_idx[r_val >= mean * (1.0 - 1e-12)])
-    others = np.setdiff1d(np.arange(n), chosen)
+    touched = np.unique(r_idx[r_val != 0])
+    others = np.setdiff1d(np.arange(n), touched)
     return chosen, others
 
 
