@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import jax
 import numpy as np
 from scipy import sparse
 
@@ -101,25 +100,39 @@ def _cell_parameters(surface: NurbsSurface, pcurve, lo: float, hi: float, per_ce
 
 def _newton(surface: NurbsSurface, pcurve, target: np.ndarray, s: np.ndarray, lo: float, hi: float,
             steps: int) -> np.ndarray:
-    """Gauss-Newton on ``|S(pc(s)) - target|`` (vectorised, JAX op by op), keeping improvements."""
-    with jax.disable_jit():
-        def gap_and_slope(s):
-            d = np.asarray(pcurve.derivatives(s, 1))
-            dS = np.asarray(surface.derivatives(d[:, 0, 0], d[:, 0, 1], 1))
-            g = dS[:, 0, 0] - target
-            slope = dS[:, 1, 0] * d[:, 1, 0:1] + dS[:, 0, 1] * d[:, 1, 1:2]
-            return g, slope
+    """Gauss-Newton on ``|S(pc(s)) - target|`` (numpy, vectorised), keeping improvements.
 
-        g, slope = gap_and_slope(s)
-        for _ in range(steps):
-            den = np.sum(slope * slope, -1)
-            step = np.where(den > 0, -np.sum(g * slope, -1) / np.where(den > 0, den, 1.0), 0.0)
-            s_new = np.clip(s + step, lo, hi)
-            g_new, slope_new = gap_and_slope(s_new)
-            better = np.linalg.norm(g_new, axis=-1) < np.linalg.norm(g, axis=-1)
-            s = np.where(better, s_new, s)
-            g = np.where(better[:, None], g_new, g)
-            slope = np.where(better[:, None], slope_new, slope)
+    The slope d S(pc(s)) / ds is a central difference of the exact values
+    (precomputed-row evaluation): a slope error only slows the iteration,
+    it does not move the point it converges to.  (JAX op by op was 50 s of
+    a 4-face model's set-up.)
+    """
+    P = np.asarray(surface.control_points).reshape(-1, 3)
+    C = np.asarray(pcurve.control_points)
+
+    def point(s):
+        idx, val = curve_rows(pcurve, s)
+        uv = apply_rows(idx, val, C)
+        idx, val = surface_rows(surface, uv[:, 0], uv[:, 1])
+        return apply_rows(idx, val, P)
+
+    h = 1e-7 * max(hi - lo, 1e-300)
+
+    def gap_and_slope(s):
+        a, b = np.clip(s - h, lo, hi), np.clip(s + h, lo, hi)
+        slope = (point(b) - point(a)) / np.where(b > a, b - a, 1.0)[:, None]
+        return point(s) - target, slope
+
+    g, slope = gap_and_slope(s)
+    for _ in range(steps):
+        den = np.sum(slope * slope, -1)
+        step = np.where(den > 0, -np.sum(g * slope, -1) / np.where(den > 0, den, 1.0), 0.0)
+        s_new = np.clip(s + step, lo, hi)
+        g_new, slope_new = gap_and_slope(s_new)
+        better = np.linalg.norm(g_new, axis=-1) < np.linalg.norm(g, axis=-1)
+        s = np.where(better, s_new, s)
+        g = np.where(better[:, None], g_new, g)
+        slope = np.where(better[:, None], slope_new, slope)
     return s
 
 
@@ -328,9 +341,10 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
             break
     (u0, u1), (v0, v1) = original.domain
     uu, vv = np.meshgrid(np.linspace(u0, u1, 23), np.linspace(v0, v1, 23), indexing="ij")
-    with jax.disable_jit():
-        change = float(np.abs(np.asarray(surface.evaluate(uu, vv))
-                              - np.asarray(original.evaluate(uu, vv))).max())
+    uu, vv = uu.ravel(), vv.ravel()
+    values = [apply_rows(*surface_rows(x, uu, vv), np.asarray(x.control_points).reshape(-1, 3))
+              for x in (surface, original)]
+    change = float(np.abs(values[0] - values[1]).max())
     base = original.knot_vector_u, original.knot_vector_v
     el_u = elevated_knot_vector(base[0], surface.degree_u - original.degree_u)
     el_v = elevated_knot_vector(base[1], surface.degree_v - original.degree_v)
