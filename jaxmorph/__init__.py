@@ -23,6 +23,7 @@ from .nurbs import NurbsCurve as NurbsCurve  # noqa: E402
 from .nurbs import NurbsSurface as NurbsSurface  # noqa: E402
 from .rbf import RBFInterpolator as RBFInterpolator  # noqa: E402
 from .repair import G0Repair as G0Repair  # noqa: E402
+from .volume import VolumeDeformer as VolumeDeformer  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -38,6 +39,7 @@ __all__ = [
     "NurbsCurve",
     "NurbsSurface",
     "RBFInterpolator",
+    "VolumeDeformer",
     "__version__",
     "continuity",
     "morph_brep",
