@@ -44,13 +44,16 @@ __all__ = [
     "continuity",
     "morph_brep",
     "read_iges",
+    "read_mesh",
     "read_step",
+    "write_mesh",
     "write_step",
 ]
 
 # STEP/IGES exchange needs OpenCASCADE (OCP), slow to import and allowed only
-# in jaxmorph.io: these names import it on first use.
-_LAZY_IO = ("read_iges", "read_step", "write_step")
+# in jaxmorph.io (as is meshio, for read_mesh / write_mesh): these names
+# import it on first use.
+_LAZY_IO = ("read_iges", "read_step", "write_step", "read_mesh", "write_mesh")
 
 
 def __getattr__(name: str):

@@ -2,13 +2,18 @@
 
 ``jaxmorph.io`` is the only jaxmorph package that imports OCP or cadquery;
 the rest of the library (in particular :mod:`jaxmorph.nurbs`) stays free of
-them.
+them.  It is also the only package that imports meshio: CFD meshes (SU2, VTU,
+Gmsh) are read and written here (:func:`read_mesh`, :func:`write_mesh`,
+:class:`Mesh`).
 """
 
 from ._brep_occ import brep_from_occ as brep_from_occ
 from ._brep_occ import brep_to_occ as brep_to_occ
 from ._check import StepCheck as StepCheck
 from ._check import check_step as check_step
+from ._mesh import Mesh as Mesh
+from ._mesh import read_mesh as read_mesh
+from ._mesh import write_mesh as write_mesh
 from ._occ_nurbs import curve_from_occ as curve_from_occ
 from ._occ_nurbs import curve_to_occ as curve_to_occ
 from ._occ_nurbs import surface_from_occ as surface_from_occ
