@@ -1,0 +1,183 @@
+"""Volume-grid deformation of a ~10^6-node 3-D grid (issue 8).  Not a test: run by hand.
+
+Builds a structured O-grid of hexahedra around an ellipsoid (semi-axes 1, 0.5,
+0.25; cube-sphere topology, 58 x 58 nodes per cube face -> 19,496 wall nodes;
+51 layers out to a sphere of radius 20, first layer 2e-3 thick -> 994,296
+nodes, 974,700 hexahedra), morphs the wall with a smooth bump (5% of the
+half-length, along the wall normal) plus a bend (2% of the half-length at the
+tips), and deforms the grid with `jaxmorph.volume.VolumeDeformer`:
+
+* build time (greedy source selection, factorization, neighbour lists);
+* deformation time: the first call (which compiles) and the steady state
+  (best of ``--repeat`` calls, new displacements each time);
+* peak memory: the process's peak resident set size (``ru_maxrss``), read
+  before and after the deformation calls, i.e. everything the process held at
+  its peak (grid, deformer, JAX runtime), not only what the deformation adds;
+* retained sources, the reduced interpolant's wall error (before the
+  correction step) and the final wall error, far-field nodes unchanged,
+  inverted cells and the min volume ratio;
+* scipy's ``RBFInterpolator`` with ``neighbors=`` (local RBF, fitted on all
+  wall nodes) on a 10^5-node subset, timed in the same run, against jaxmorph's
+  throughput.
+
+    python benchmarks/bench_volume.py [--n 58] [--layers 51] [--kernel wendland_c2]
+
+Timings depend on the machine's load; report them with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import time
+
+import numpy as np
+
+
+def rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def ellipsoid_ogrid(n: int, layers: int, axes=(1.0, 0.5, 0.25), far: float = 20.0, first: float = 2e-3):
+    """Hexahedral O-grid around an ellipsoid: nodes, hexahedra (VTK order), wall and far-field indices."""
+    g = np.arange(n)
+    i, j, k = np.meshgrid(g, g, g, indexing="ij")
+    on = (i == 0) | (i == n - 1) | (j == 0) | (j == n - 1) | (k == 0) | (k == n - 1)
+    lattice = np.column_stack([i[on], j[on], k[on]])
+    key = np.full((n, n, n), -1, dtype=np.int64)
+    key[lattice[:, 0], lattice[:, 1], lattice[:, 2]] = np.arange(len(lattice))
+    cube = np.tan(np.pi / 4 * (2 * lattice / (n - 1) - 1))  # equiangular cube -> sphere
+    direction = cube / np.linalg.norm(cube, axis=1, keepdims=True)
+    n_surface = len(lattice)
+    lo, hi = 1.0 + 1e-12, 50.0  # geometric growth q with first * (q^(L-1) - 1) / (q - 1) = far - 1
+    for _ in range(200):
+        q = 0.5 * (lo + hi)
+        lo, hi = (lo, q) if first * (q ** (layers - 1) - 1) / (q - 1) > far - 1 else (q, hi)
+    radius = np.concatenate([[1.0], 1.0 + first * np.cumsum(q ** np.arange(layers - 1))])
+    a = np.asarray(axes)
+    blend = ((radius - 1.0) / (far - 1.0))[:, None, None]
+    body, sphere = (direction * a)[None], (direction * a.max())[None]
+    nodes = (body * (1 - blend) + sphere * blend) * radius[:, None, None]
+    nodes = nodes.reshape(-1, 3)
+    quads = []
+    for axis in range(3):
+        for side in (0, n - 1):
+            u, v = [b for b in range(3) if b != axis]
+            idx = np.zeros((n, n, 3), dtype=np.int64)
+            idx[..., axis] = side
+            idx[..., u], idx[..., v] = np.meshgrid(g, g, indexing="ij")
+            ids = key[idx[..., 0], idx[..., 1], idx[..., 2]]
+            quad = np.stack([ids[:-1, :-1], ids[1:, :-1], ids[1:, 1:], ids[:-1, 1:]], -1)
+            quads.append(quad.reshape(-1, 4))
+    quads = np.concatenate(quads)
+    first_layer = np.concatenate([quads, quads + n_surface], axis=1)
+    from jaxmorph.volume import cell_measures
+
+    flip = cell_measures(nodes, first_layer, "hexahedron") < 0  # orient every column outward-positive
+    quads[flip] = quads[flip][:, ::-1]
+    hexes = np.concatenate([np.concatenate([quads + l * n_surface, quads + (l + 1) * n_surface], axis=1)
+                            for l in range(layers - 1)])
+    return nodes, hexes, np.arange(n_surface), np.arange((layers - 1) * n_surface, layers * n_surface)
+
+
+def wall_morph(wall: np.ndarray, axes=(1.0, 0.5, 0.25), scale: float = 1.0) -> np.ndarray:
+    normal = wall / np.asarray(axes) ** 2
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    bump = 0.05 * np.exp(-np.sum((wall - [0.3, 0.0, 0.25]) ** 2, axis=1) / 0.3**2)
+    d = bump[:, None] * normal
+    d[:, 2] += 0.02 * wall[:, 0] ** 2
+    return scale * d
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=58, help="nodes per cube-face edge")
+    parser.add_argument("--layers", type=int, default=51)
+    parser.add_argument("--kernel", default="wendland_c2")
+    parser.add_argument("--tolerance", type=float, default=1e-3)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--subset", type=int, default=100_000, help="nodes for the scipy comparison")
+    parser.add_argument("--neighbors", type=int, default=50, help="scipy RBFInterpolator neighbors")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    import jaxmorph  # noqa: F401
+    from jaxmorph.volume import VolumeDeformer, quality
+
+    print(f"jax {jax.__version__}, devices {jax.devices()}, {os.cpu_count()} CPU cores (shared machine)")
+    t = time.perf_counter()
+    nodes, hexes, wall, far = ellipsoid_ogrid(args.n, args.layers)
+    print(f"grid: {len(nodes):,} nodes, {len(hexes):,} hexahedra, {len(wall):,} wall nodes, "
+          f"{len(far):,} far-field nodes ({time.perf_counter() - t:.1f} s)")
+    d = wall_morph(nodes[wall])
+    rss_grid = rss_mb()
+
+    t = time.perf_counter()
+    deformer = VolumeDeformer(nodes, wall, far, reference_displacements=d, kernel=args.kernel,
+                              tolerance=args.tolerance)
+    build = time.perf_counter() - t
+    print(f"build: {build:.1f} s; {deformer.n_sources} sources retained (greedy, tolerance "
+          f"{args.tolerance:g} x max |d|), {deformer.n_moving:,} nodes can move; "
+          f"greedy rounds {len(deformer.history)}")
+
+    rss_before = rss_mb()
+    t = time.perf_counter()
+    x = jax.block_until_ready(deformer(d))
+    first = time.perf_counter() - t
+    steady = []
+    for r in range(args.repeat):
+        d_r = wall_morph(nodes[wall], scale=1.0 + 0.05 * (r + 1))
+        t = time.perf_counter()
+        jax.block_until_ready(deformer(d_r))
+        steady.append(time.perf_counter() - t)
+    rss_after = rss_mb()
+    x = np.asarray(x)
+    wall_error = float(np.abs(x[wall] - (nodes[wall] + d)).max())
+    reduced_error = float(deformer.wall_error(d))
+    far_unchanged = bool(np.array_equal(x[far], nodes[far]))
+    print(f"deformation: first call {first:.2f} s (includes compilation), steady state "
+          f"{min(steady):.2f} s (best of {args.repeat}: {', '.join(f'{s:.2f}' for s in steady)})")
+    print(f"peak RSS: {rss_grid:.0f} MB after the grid, {rss_before:.0f} MB after the build, "
+          f"{rss_after:.0f} MB after the deformation calls (process peak, ru_maxrss)")
+    d_max = np.linalg.norm(d, axis=1).max()
+    print(f"wall error: reduced interpolant {reduced_error:.2e} (max |d| {d_max:.3f}), "
+          f"final {wall_error:.1e}; far field unchanged: {far_unchanged}")
+
+    t = time.perf_counter()
+    report = quality(x, {"hexahedron": hexes}, reference=nodes)
+    print(f"quality ({time.perf_counter() - t:.1f} s): {report.summary()}")
+
+    # scipy, local RBF on all wall nodes, evaluated at a random subset of the nodes
+    from scipy.interpolate import RBFInterpolator
+
+    rng = np.random.default_rng(0)
+    subset = np.sort(rng.choice(len(nodes), size=min(args.subset, len(nodes)), replace=False))
+    t = time.perf_counter()
+    scipy_rbf = RBFInterpolator(nodes[wall], d, neighbors=args.neighbors)  # thin-plate spline, degree 1
+    u_scipy = scipy_rbf(nodes[subset])
+    t_scipy = time.perf_counter() - t
+    u_ours = x[subset] - nodes[subset]
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(nodes[wall]).query(nodes[subset], distance_upper_bound=0.2)[0] < 0.2
+    rate_ours = len(nodes) / min(steady)
+    rate_scipy = len(subset) / t_scipy
+    print(f"scipy RBFInterpolator(neighbors={args.neighbors}, thin_plate_spline) on {len(subset):,} nodes: "
+          f"{t_scipy:.1f} s ({rate_scipy:,.0f} nodes/s); jaxmorph {rate_ours:,.0f} nodes/s: "
+          f"{rate_ours / rate_scipy:.0f}x per node; max |u_jaxmorph - u_scipy| at the {near.sum():,} subset "
+          f"nodes within 0.2 of the wall {np.abs(u_ours - u_scipy)[near].max():.2e} (different interpolants: "
+          "scipy's local TPS has no decay and grows linearly far from the wall)")
+    print(json.dumps({
+        "nodes": len(nodes), "hexahedra": len(hexes), "wall_nodes": len(wall), "kernel": args.kernel,
+        "sources": deformer.n_sources, "build_s": build, "first_call_s": first, "steady_s": min(steady),
+        "peak_rss_mb": rss_after, "reduced_wall_error": reduced_error, "wall_error": wall_error,
+        "far_unchanged": far_unchanged, "inverted": report.n_inverted, "min_volume_ratio": report.min_ratio,
+        "scipy_subset": len(subset), "scipy_s": t_scipy, "speedup_per_node": rate_ours / rate_scipy,
+    }))
+
+
+if __name__ == "__main__":
+    main()
