@@ -60,7 +60,12 @@ def test_demo_writes_a_valid_morphed_model(tmp_path):
     assert report["morphed_counts_after_reimport"] == report["counts"]
     assert report["max_edge_tolerance_mm"]["morphed"] <= 1.01 * max(
         1e-7, report["max_edge_tolerance_mm"]["reference"])
-    assert report["max_g0_gap_relative"]["morphed"] <= 1e-8
+    # the bent tip opens a gap at the planar tip cap; G0Repair closes it
+    gaps = report["max_g0_gap_relative"]
+    assert gaps["reference"] <= 1e-9
+    assert gaps["morphed"] >= 1e-5
+    assert gaps["repaired"] <= 1e-8
+    assert report["g0_repair"]["refined"]
     # the shape really changed
     assert abs(report["volume_mm3"]["morphed"] / report["volume_mm3"]["reference"] - 1) > 1e-4
     assert (out / "before_after.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

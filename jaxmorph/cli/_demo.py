@@ -5,11 +5,14 @@ applies a two-step morph -- four global inverse-multiquadric handles that
 bend the wing up towards the tip, then nine local Wendland-C2 handles on the
 upper surface that add a bump -- writes the morphed STEP, checks it with
 OpenCASCADE, draws a before/after picture with the handles, and writes
-``report.json``.  The root and tip sections are held by fixed handles (zero
-displacement at their control points), so the planar root face and tip cap
-stay where they are (to about 1e-9 of the model size: the interpolation over
-many closely spaced fixed handles is not better conditioned than that) and
-the model stays watertight without any continuity repair.
+``report.json``.  The root section is held by fixed handles (zero
+displacement at its control points), so the planar root face stays where it
+is (to about 1e-9 of the model size: the interpolation over many closely
+spaced fixed handles is not better conditioned than that).  The tip moves:
+its planar cap cannot follow the bent tip section, so `G0Repair` (built once
+on the reference, which it refines where needed) closes that gap; the
+report gives `jaxmorph.continuity` of the reference, of the morphed model
+and of the repaired one.
 """
 
 from __future__ import annotations
@@ -43,15 +46,14 @@ def _write_atomically(path: Path, write) -> None:
             os.unlink(tmp)
 
 
-def _end_control_points(brep) -> np.ndarray:
-    """Every face and edge control point lying in the root or the tip plane (y = const)."""
+def _root_control_points(brep) -> np.ndarray:
+    """Every face and edge control point lying in the root plane (the lowest y)."""
     lo, hi = (np.asarray(a) for a in brep.bounding_box())
     tol = 1e-9 * float(np.linalg.norm(hi - lo))
     pts = [np.asarray(f.surface.control_points).reshape(-1, 3) for f in brep.faces]
     pts += [np.asarray(e.curve.control_points) for e in brep.edges if e.curve is not None]
     pts = np.concatenate(pts)
-    at_end = (np.abs(pts[:, 1] - lo[1]) < tol) | (np.abs(pts[:, 1] - hi[1]) < tol)
-    return np.unique(pts[at_end], axis=0)
+    return np.unique(pts[np.abs(pts[:, 1] - lo[1]) < tol], axis=0)
 
 
 def build_case(brep):
@@ -61,8 +63,8 @@ def build_case(brep):
     lo, hi = (np.asarray(a) for a in brep.bounding_box())
     chord = hi[0] - lo[0]
     span = hi[1] - lo[1]
-    # fixed handles: every control point in the root and tip planes
-    fixed = _end_control_points(brep)
+    # fixed handles: every control point in the root plane
+    fixed = _root_control_points(brep)
     # step 1: four global handles around the outer half span, above and below
     y1 = lo[1] + 0.55 * span
     global_handles = np.array([
@@ -153,6 +155,11 @@ def _draw(path: Path, reference, morphed, handles, unit: str) -> None:
     plt.close(fig)
 
 
+def _finite(x: float):
+    """JSON has no NaN: an undefined angle is written as null."""
+    return float(x) if np.isfinite(x) else None
+
+
 def _main_face(brep) -> int:
     """The face with the most control points (the wing's lofted skin)."""
     return max(range(len(brep.faces)),
@@ -161,6 +168,7 @@ def _main_face(brep) -> int:
 
 def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
     """Run the demo; returns the report (also written to ``out_dir/report.json``)."""
+    import equinox as eqx
     from rich.progress import Progress
 
     import jaxmorph as jm
@@ -172,7 +180,7 @@ def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
     model = Path(model) if model is not None else bundled_model()
     timings = {}
     with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("jaxmorph demo", total=6)
+        task = bar.add_task("jaxmorph demo", total=7)
 
         def stage(name):
             bar.update(task, description=name)
@@ -183,34 +191,42 @@ def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
         timings["read_s"] = time.perf_counter() - t
         bar.advance(task)
 
+        t = time.perf_counter()
+        stage("setting up the G0 repair (test points, refinement, factorizations)")
+        repair = jm.G0Repair(reference)
+        refined = repair.reference  # the same shape, refined where a face must follow its edges
+        timings["g0_setup_s"] = time.perf_counter() - t
+        bar.advance(task)
+
         stage("building handles and design variables")
-        space, b = build_case(reference)
+        space, b = build_case(refined)
         bar.advance(task)
 
         t = time.perf_counter()
-        stage("morphing")
+        stage("morphing and repairing")
         result = space.morph(np.zeros((1, 3)), space.displacements(b))
-        morphed = jm.morph_brep(reference, space.morph, space.displacements(b))
-        timings["morph_s"] = time.perf_counter() - t
+        morphed = jm.morph_brep(refined, space.morph, space.displacements(b))
+        repaired = eqx.filter_jit(lambda r, m: r(m))(repair, morphed)
+        timings["morph_and_repair_s"] = time.perf_counter() - t
         bar.advance(task)
 
         t = time.perf_counter()
         stage("writing and checking the morphed STEP")
         step_path = out / "morphed.step"
-        io.write_step(morphed, step_path)
+        io.write_step(repaired, step_path)
         check = io.check_step(step_path)
         reference_check = io.check_step(model)
         timings["write_s"] = time.perf_counter() - t
         bar.advance(task)
 
         stage("measuring continuity")
-        gaps_before = jm.continuity(reference)
-        gaps_after = jm.continuity(morphed)
+        gaps = {"reference": jm.continuity(reference), "morphed": jm.continuity(morphed),
+                "repaired": jm.continuity(repaired)}
         bar.advance(task)
 
         stage("drawing")
         picture = out / "before_after.png"
-        _draw(picture, reference, morphed, result.handles, reference.unit)
+        _draw(picture, reference, repaired, result.handles, reference.unit)
         bar.advance(task)
 
     deltas = space.displacements(b)
@@ -226,9 +242,18 @@ def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
         "design_variables": {"b": b.tolist(), "lower": space.bounds[0].tolist(),
                              "upper": space.bounds[1].tolist()},
         "handle_displacements": [np.asarray(d).tolist() for d in deltas],
-        "max_g0_gap": {"reference": gaps_before.max_g0, "morphed": gaps_after.max_g0},
-        "max_g0_gap_relative": {"reference": gaps_before.max_g0_relative,
-                                "morphed": gaps_after.max_g0_relative},
+        # continuity (jaxmorph.continuity): the reference, the morphed model
+        # before the G0 repair, and the repaired model that was written
+        "max_g0_gap": {k: c.max_g0 for k, c in gaps.items()},
+        "max_g0_gap_relative": {k: c.max_g0_relative for k, c in gaps.items()},
+        "max_g1_degrees": {k: _finite(c.max_g1_degrees) for k, c in gaps.items()},
+        "g0_gap_per_edge": {k: {str(e.edge): e.g0 for e in c.edges} for k, c in gaps.items()},
+        "g0_repair": {
+            "faces": list(repair.faces),
+            "refined": [{"face": r.face, "degrees": r.degrees, "control_points": r.control_points,
+                         "knots_inserted": [len(r.knots_u), len(r.knots_v)]}
+                        for r in repair.report if r.refined],
+        },
         "timings_s": timings,
         "outputs": {"step": str(step_path), "picture": str(picture),
                     "report": str(out / "report.json")},

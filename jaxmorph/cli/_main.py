@@ -62,7 +62,8 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"picture:        {report['outputs']['picture']}")
     print(f"report:         {report['outputs']['report']}")
     g = report["max_g0_gap_relative"]
-    print(f"max G0 gap / diagonal: reference {g['reference']:.1e}, morphed {g['morphed']:.1e}")
+    print(f"max G0 gap / diagonal: reference {g['reference']:.1e}, morphed {g['morphed']:.1e}, "
+          f"after G0 repair {g['repaired']:.1e}")
     return 0
 
 
