@@ -10,6 +10,8 @@ tips), and deforms the grid with `jaxmorph.volume.VolumeDeformer`:
 * build time (greedy source selection, factorization, neighbour lists);
 * deformation time: the first call (which compiles) and the steady state
   (best of ``--repeat`` calls, new displacements each time);
+* the mesh adjoint: ``jax.vjp`` of the deformation pulling a random
+  dF/d(volume nodes) back to dF/d(wall nodes), first call and steady state;
 * peak memory: the process's peak resident set size (``ru_maxrss``), read
   before and after the deformation calls, i.e. everything the process held at
   its peak (grid, deformer, JAX runtime), not only what the deformation adds;
@@ -17,8 +19,10 @@ tips), and deforms the grid with `jaxmorph.volume.VolumeDeformer`:
   correction step) and the final wall error, far-field nodes unchanged,
   inverted cells and the min volume ratio;
 * scipy's ``RBFInterpolator`` with ``neighbors=`` (local RBF, fitted on all
-  wall nodes) on a 10^5-node subset, timed in the same run, against jaxmorph's
-  throughput.
+  wall nodes; linear kernel, degree 0, by default: the thin-plate spline
+  needs a degree-1 polynomial, whose 50-neighbour fits on a surface patch
+  overshoot off the wall, to 0.17 for a 0.05 wall displacement) on a
+  10^5-node subset, timed in the same run, against jaxmorph's throughput.
 
     python benchmarks/bench_volume.py [--n 58] [--layers 51] [--kernel wendland_c2]
 
@@ -100,6 +104,9 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--subset", type=int, default=100_000, help="nodes for the scipy comparison")
     parser.add_argument("--neighbors", type=int, default=50, help="scipy RBFInterpolator neighbors")
+    parser.add_argument("--scipy-kernel", default="linear",
+                        help="scipy kernel (linear, degree 0, by default: thin_plate_spline needs degree 1, "
+                             "whose local fits overshoot off the wall)")
     args = parser.parse_args(argv)
 
     import jax
@@ -134,14 +141,27 @@ def main(argv=None):
         jax.block_until_ready(deformer(d_r))
         steady.append(time.perf_counter() - t)
     rss_after = rss_mb()
+    # the mesh adjoint: dF/d(volume nodes) -> dF/d(wall nodes) through jax.vjp
+    cotangent = np.random.default_rng(1).normal(size=nodes.shape)
+    adjoint = jax.jit(lambda c, w: jax.vjp(deformer, w)[1](c)[0])
+    t = time.perf_counter()
+    jax.block_until_ready(adjoint(cotangent, d))
+    vjp_first = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(adjoint(cotangent, d))
+    vjp_steady = time.perf_counter() - t
+    rss_vjp = rss_mb()
     x = np.asarray(x)
     wall_error = float(np.abs(x[wall] - (nodes[wall] + d)).max())
     reduced_error = float(deformer.wall_error(d))
     far_unchanged = bool(np.array_equal(x[far], nodes[far]))
     print(f"deformation: first call {first:.2f} s (includes compilation), steady state "
           f"{min(steady):.2f} s (best of {args.repeat}: {', '.join(f'{s:.2f}' for s in steady)})")
+    print(f"mesh adjoint (jax.vjp, dF/dx -> dF/d wall): first call {vjp_first:.2f} s, "
+          f"steady {vjp_steady:.2f} s")
     print(f"peak RSS: {rss_grid:.0f} MB after the grid, {rss_before:.0f} MB after the build, "
-          f"{rss_after:.0f} MB after the deformation calls (process peak, ru_maxrss)")
+          f"{rss_after:.0f} MB after the deformation calls, {rss_vjp:.0f} MB after the vjp "
+          "(process peak, ru_maxrss)")
     d_max = np.linalg.norm(d, axis=1).max()
     print(f"wall error: reduced interpolant {reduced_error:.2e} (max |d| {d_max:.3f}), "
           f"final {wall_error:.1e}; far field unchanged: {far_unchanged}")
@@ -156,7 +176,9 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     subset = np.sort(rng.choice(len(nodes), size=min(args.subset, len(nodes)), replace=False))
     t = time.perf_counter()
-    scipy_rbf = RBFInterpolator(nodes[wall], d, neighbors=args.neighbors)  # thin-plate spline, degree 1
+    degree = 1 if args.scipy_kernel == "thin_plate_spline" else 0
+    scipy_rbf = RBFInterpolator(nodes[wall], d, neighbors=args.neighbors, kernel=args.scipy_kernel,
+                                degree=degree)
     u_scipy = scipy_rbf(nodes[subset])
     t_scipy = time.perf_counter() - t
     u_ours = x[subset] - nodes[subset]
@@ -165,15 +187,17 @@ def main(argv=None):
     near = cKDTree(nodes[wall]).query(nodes[subset], distance_upper_bound=0.2)[0] < 0.2
     rate_ours = len(nodes) / min(steady)
     rate_scipy = len(subset) / t_scipy
-    print(f"scipy RBFInterpolator(neighbors={args.neighbors}, thin_plate_spline) on {len(subset):,} nodes: "
+    print(f"scipy RBFInterpolator(neighbors={args.neighbors}, {args.scipy_kernel}, degree {degree}) on "
+          f"{len(subset):,} nodes: "
           f"{t_scipy:.1f} s ({rate_scipy:,.0f} nodes/s); jaxmorph {rate_ours:,.0f} nodes/s: "
           f"{rate_ours / rate_scipy:.0f}x per node; max |u_jaxmorph - u_scipy| at the {near.sum():,} subset "
           f"nodes within 0.2 of the wall {np.abs(u_ours - u_scipy)[near].max():.2e} (different interpolants: "
-          "scipy's local TPS has no decay and grows linearly far from the wall)")
+          "scipy's local RBF has no decay to the far field)")
     print(json.dumps({
         "nodes": len(nodes), "hexahedra": len(hexes), "wall_nodes": len(wall), "kernel": args.kernel,
         "sources": deformer.n_sources, "build_s": build, "first_call_s": first, "steady_s": min(steady),
-        "peak_rss_mb": rss_after, "reduced_wall_error": reduced_error, "wall_error": wall_error,
+        "peak_rss_mb": rss_after, "vjp_s": vjp_steady, "peak_rss_vjp_mb": rss_vjp,
+        "reduced_wall_error": reduced_error, "wall_error": wall_error,
         "far_unchanged": far_unchanged, "inverted": report.n_inverted, "min_volume_ratio": report.min_ratio,
         "scipy_subset": len(subset), "scipy_s": t_scipy, "speedup_per_node": rate_ours / rate_scipy,
     }))
