@@ -23,6 +23,7 @@ from .nurbs import NurbsCurve as NurbsCurve  # noqa: E402
 from .nurbs import NurbsSurface as NurbsSurface  # noqa: E402
 from .rbf import RBFInterpolator as RBFInterpolator  # noqa: E402
 from .repair import G0Repair as G0Repair  # noqa: E402
+from .repair import G1Repair as G1Repair  # noqa: E402
 from .volume import VolumeDeformer as VolumeDeformer  # noqa: E402
 
 __version__ = "0.1.0"
@@ -34,6 +35,7 @@ __all__ = [
     "DesignSpace",
     "Dof",
     "G0Repair",
+    "G1Repair",
     "MorphStep",
     "MultiStepMorph",
     "NurbsCurve",

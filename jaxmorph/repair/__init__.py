@@ -1,6 +1,8 @@
-"""Continuity repair of morphed B-Reps: G0 by least squares, with a knot-insertion policy."""
+"""Continuity repair of morphed B-Reps: G0 by least squares, with a knot-insertion policy; G1 by
+constrained least squares."""
 
 from ._g0 import G0Repair as G0Repair
+from ._g1 import G1Repair as G1Repair
 from ._setup import FaceRefinement as FaceRefinement
 
-__all__ = ["FaceRefinement", "G0Repair"]
+__all__ = ["FaceRefinement", "G0Repair", "G1Repair"]
