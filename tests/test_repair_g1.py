@@ -29,6 +29,8 @@ from jaxmorph.nurbs import KnotVector, elevated_knot_vector, refine_surface
 from jaxmorph.repair._g1 import basis_with_derivatives, surface_derivative_rows
 
 DATA = Path(__file__).parent / "data"
+# the jaxopt backend is tested on purpose; its import-time notice is known (see _g1_jaxopt)
+pytestmark = pytest.mark.filterwarnings("ignore:JAXopt is no longer maintained:DeprecationWarning")
 SIDES_AND_FILLETS = (0, 2, 3, 5, 6, 7, 8, 9)  # faces 1 and 4: top and bottom
 FILLET_EDGES = (1, 2, 12, 14, 20, 21, 22, 23)  # the 8 G1 edges of the box
 
@@ -109,14 +111,21 @@ def test_g1_restored_with_g0_kept_and_the_export_valid(box, g1, morphed, tmp_pat
     moved, after_g0 = morphed
     diag = float(box.diagonal())
     before = jm.continuity(after_g0, per_span=10, n_arc=60)
-    assert max(before[e].g1_degrees for e in FILLET_EDGES) >= 1.0  # the morph broke G1
+    angle_before = max(before[e].g1_degrees for e in FILLET_EDGES)
+    assert angle_before >= 1.0  # the morph broke G1 (G0Repair does not restore it)
     repaired = _repair(after_g0, g1["nullspace"])
     after = _dense(repaired)
-    assert max(after[e].g1_degrees for e in FILLET_EDGES) <= 0.1, after.summary()
+    angle_after = max(after[e].g1_degrees for e in FILLET_EDGES)
+    print(f"\nG0Repair then G1Repair: G1 angle {angle_before:.3f} -> {angle_after:.2e} deg, "
+          f"G0 {after.max_g0_relative:.1e} of the diagonal")
+    assert angle_after <= 0.1, after.summary()
     assert after.max_g0_relative <= 1e-7, after.summary()  # every edge: top/bottom were not moved
     # G1Repair carries its own G0 constraints: applied to the morphed model directly
     alone = _dense(_repair(moved, g1["nullspace"]))
-    assert max(alone[e].g1_degrees for e in FILLET_EDGES) <= 0.1, alone.summary()
+    angle_alone = max(alone[e].g1_degrees for e in FILLET_EDGES)
+    print(f"G1Repair alone: G1 angle {angle_alone:.2e} deg, G0 {jm.continuity(moved).max_g0_relative:.1e}"
+          f" -> {alone.max_g0_relative:.1e} of the diagonal")
+    assert angle_alone <= 0.1, alone.summary()
     assert alone.max_g0_relative <= 1e-7, alone.summary()
     # faces that are not deformable are untouched
     for f in (1, 4):
@@ -124,6 +133,7 @@ def test_g1_restored_with_g0_kept_and_the_export_valid(box, g1, morphed, tmp_pat
                                       box.faces[f].surface.control_points)
     path = jm.write_step(repaired, tmp_path / "g1.step")
     check = check_step(path)
+    print(f"STEP: valid {check.valid}, largest edge tolerance {check.max_edge_tolerance / diag:.1e} of diag")
     assert check.valid
     assert check.max_edge_tolerance <= 1e-7 * diag
 
@@ -132,8 +142,10 @@ def test_backends_agree(box, g1, morphed):
     _, after_g0 = morphed
     x = {b: np.asarray(eqx.filter_jit(lambda r, m: r.corrections(m))(r, after_g0)) for b, r in g1.items()}
     scale = np.abs(x["nullspace"]).max()
+    difference = np.abs(x["jaxopt"] - x["nullspace"]).max() / scale
+    print(f"\nbackends: corrections up to {scale:.2e}, relative difference {difference:.1e}")
     assert scale > 1e-4
-    assert np.abs(x["jaxopt"] - x["nullspace"]).max() <= 1e-8 * scale
+    assert difference <= 1e-8
 
 
 @pytest.mark.parametrize("backend", ["nullspace", "jaxopt"])
@@ -150,6 +162,8 @@ def test_jacfwd_through_morph_g0_g1_matches_central_differences(box, space, g0, 
     fd = np.stack([(np.asarray(f(B0 + h * e, box, g0, repair)) - np.asarray(f(B0 - h * e, box, g0, repair)))
                    / (2 * h) for e in np.eye(2)], 1)
     scale = np.abs(jac).max()
+    error = np.abs(jac - fd).max() / scale
+    print(f"\n{backend}: max |jacfwd - central FD| {error:.1e} of max |J| {scale:.2e}")
     assert scale > 1e-3
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * scale)
 
@@ -211,6 +225,8 @@ def test_jaxopt_stays_in_its_module_and_out_of_import():
 def test_argument_errors(box):
     with pytest.raises(ValueError, match="backend"):
         jm.G1Repair(box, backend="scipy")
+    with pytest.raises(ValueError, match="target"):
+        jm.G1Repair(box, target="flat")
     with pytest.raises(ValueError, match="angle_threshold_degrees"):
         jm.G1Repair(box, angle_threshold_degrees=90)
     with pytest.raises(ValueError, match="reference must be a BRep"):

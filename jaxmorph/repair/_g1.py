@@ -29,7 +29,8 @@ $$\min_X \tfrac12 \sum_t w_t^2 \,\|n_a \times n_b - (n_a \times n_b)_{\rm ref}\|
 $|n_a \times n_b| = \sin\theta$ (scale-free), $w_t = 1/\sqrt{N_T}$, $L$ the
 reference diagonal and $\lambda$ = ``regularization`` (Tikhonov: directions
 that do not change any normal stay put).  The reference term keeps the
-reference's own round-off mismatch, so a zero morph changes nothing.
+reference's own round-off mismatch, so a zero morph changes nothing
+(``target="tangent"`` drops it).
 
 Backends (``backend=``):
 
@@ -285,6 +286,10 @@ class G1Repair(eqx.Module):
             angle between its faces' normals is at most this at every G1 test
             point.
         backend: ``"nullspace"`` (optimistix, no jaxopt) or ``"jaxopt"``.
+        target: ``"reference"``: restore the reference's own normal mismatch
+            (round-off on truly tangent edges; a zero morph changes nothing,
+            bit for bit), or ``"tangent"``: drive ``n_a x n_b`` to zero, also
+            on edges the reference had a little off (up to the threshold).
         regularization: the Tikhonov weight lambda (see the module docstring).
         per_span, n_arc: test-point density on the G1 edges
             (``edge_test_parameters``); ``per_cell``: Gauss points per knot
@@ -339,6 +344,7 @@ class G1Repair(eqx.Module):
     n_unknowns: int = eqx.field(static=True)
     n_free: int = eqx.field(static=True)
     backend: str = eqx.field(static=True)
+    target: str = eqx.field(static=True)
     regularization: float = eqx.field(static=True)
     scale: float = eqx.field(static=True)
     rtol: float = eqx.field(static=True)
@@ -347,9 +353,9 @@ class G1Repair(eqx.Module):
     throw: bool = eqx.field(static=True)
 
     def __init__(self, reference: BRep, deformable=None, *, angle_threshold_degrees: float = 1.0,
-                 backend: str = "nullspace", regularization: float = 1e-6, per_span: int = 4,
-                 n_arc: int = 24, per_cell: int = 4, g0_per_span: int = 4, g0_n_arc: int = 24,
-                 g0_per_cell: int = 4, newton_steps: int = 0, rcond: float = 1e-10,
+                 backend: str = "nullspace", target: str = "reference", regularization: float = 1e-6,
+                 per_span: int = 4, n_arc: int = 24, per_cell: int = 4, g0_per_span: int = 4,
+                 g0_n_arc: int = 24, g0_per_cell: int = 4, newton_steps: int = 0, rcond: float = 1e-10,
                  rtol: float = 1e-12, atol: float = 1e-14, max_steps: int = 50, throw: bool = True):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
@@ -357,6 +363,8 @@ class G1Repair(eqx.Module):
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if backend == "jaxopt" and importlib.util.find_spec("jaxopt") is None:
             raise ValueError("backend='jaxopt' needs the jaxopt package (pip install jaxopt)")
+        if target not in ("reference", "tangent"):
+            raise ValueError(f"target must be 'reference' or 'tangent', got {target!r}")
         if not 0 <= angle_threshold_degrees < 90:
             raise ValueError(f"angle_threshold_degrees must be in [0, 90), got {angle_threshold_degrees}")
         if not regularization > 0:
@@ -586,6 +594,7 @@ class G1Repair(eqx.Module):
         self.n_unknowns = n_u
         self.n_free = int(n_free)
         self.backend = backend
+        self.target = target
         self.regularization = float(regularization)
         self.rtol, self.atol = float(rtol), float(atol)
         self.max_steps = int(max_steps)
@@ -617,6 +626,8 @@ class G1Repair(eqx.Module):
         c = jnp.concatenate([c, jnp.zeros(self.con_rows.shape[0] - c.shape[0], c.dtype)])
         sa, sb, valid = self.g1_rows[6:]
         reference = _mismatch(_derivatives(self.P_ref, self.g1_rows), sa, sb, valid)
+        if self.target == "tangent":
+            reference = jnp.zeros_like(reference)
         data = (self.g1_dense, sa, sb, valid, self.g1_weight, reference)
         return _derivatives(P, self.g1_rows), c, data
 
