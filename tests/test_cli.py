@@ -57,6 +57,7 @@ def test_demo_writes_a_valid_morphed_model(tmp_path):
     assert main(["demo", "--out", str(out), "--quiet"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["valid_after_reimport"] is True
+    assert report["free_edges_after_reimport"] == 0
     assert report["morphed_counts_after_reimport"] == report["counts"]
     assert report["max_edge_tolerance_mm"]["morphed"] <= 1.01 * max(
         1e-7, report["max_edge_tolerance_mm"]["reference"])

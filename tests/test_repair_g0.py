@@ -54,7 +54,7 @@ def test_gaps_close_to_round_off_and_the_export_is_valid(wing, wing_repair, tmp_
                                       moved.faces[f].surface.control_points)
     path = jm.write_step(repaired, tmp_path / "repaired.step")
     check = check_step(path)
-    assert check.valid
+    assert check.valid and check.free_edges == 0
     assert check.max_edge_tolerance <= 1e-7 * diag
 
 

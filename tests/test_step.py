@@ -42,6 +42,7 @@ import jaxmorph.io._step as step_module
 from jaxmorph.io import (
     brep_from_occ,
     brep_to_occ,
+    check_step,
     curve_to_occ,
     read_iges,
     read_step,
@@ -280,6 +281,15 @@ def test_round_trip_counts_and_validity(originals, round_trips, name):
     assert BRepCheck_Analyzer(occ_shape).IsValid()
     assert BRepCheck_Analyzer(brep_to_occ(brep)).IsValid()
     assert again.unit == brep.unit
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_check_step_counts_free_edges(originals, round_trips, name):
+    """OCC's free edges in the written file = the BRep's edges used by one coedge (not seams)."""
+    _, brep = originals[name]
+    path, _, _ = round_trips[name]
+    ours = sum(1 for e in brep.edges if not e.degenerate and len(e.coedges) == 1)
+    assert check_step(path).free_edges == ours
 
 
 @pytest.mark.parametrize("name", MODELS)

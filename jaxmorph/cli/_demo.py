@@ -236,6 +236,7 @@ def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
         "counts": reference.counts,
         "morphed_counts_after_reimport": check.counts,
         "valid_after_reimport": check.valid,
+        "free_edges_after_reimport": check.free_edges,
         "max_edge_tolerance_mm": {"reference": reference_check.max_edge_tolerance,
                                   "morphed": check.max_edge_tolerance},
         "volume_mm3": {"reference": reference_check.volume, "morphed": check.volume},

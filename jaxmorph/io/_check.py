@@ -14,7 +14,7 @@ from OCP.STEPControl import STEPControl_Reader
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_VERTEX
 from OCP.TopExp import TopExp
 from OCP.TopoDS import TopoDS
-from OCP.TopTools import TopTools_IndexedMapOfShape
+from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
 
 __all__ = ["StepCheck", "check_step"]
 
@@ -30,12 +30,15 @@ class StepCheck:
             tolerances to absorb gaps, so this exposes defects that
             ``valid`` hides), in OCC's units (mm).
         volume: total volume of the solids (0 without solids), mm^3.
+        free_edges: edges that bound only one face (seams and degenerate
+            edges are not counted): 0 for a closed model that sews.
     """
 
     valid: bool
     counts: dict
     max_edge_tolerance: float
     volume: float
+    free_edges: int = 0
 
 
 def _count(shape, kind) -> int:
@@ -70,4 +73,21 @@ def check_step(path) -> StepCheck:
         props = GProp_GProps()
         BRepGProp.VolumeProperties_s(shape, props)
         volume = float(props.Mass())
-    return StepCheck(bool(BRepCheck_Analyzer(shape).IsValid()), counts, float(tol), volume)
+    return StepCheck(bool(BRepCheck_Analyzer(shape).IsValid()), counts, float(tol), volume,
+                     _free_edges(shape))
+
+
+def _free_edges(shape) -> int:
+    """Edges used by exactly one face, once (a seam is used twice by its face)."""
+    faces_of = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_EDGE, TopAbs_FACE, faces_of)
+    free = 0
+    for i in range(1, faces_of.Extent() + 1):
+        edge = TopoDS.Edge_s(faces_of.FindKey(i))
+        if BRep_Tool.Degenerated_s(edge):
+            continue
+        faces = list(faces_of.FindFromIndex(i))
+        one_face = all(f.IsSame(faces[0]) for f in faces)
+        if one_face and not BRep_Tool.IsClosed_s(edge, TopoDS.Face_s(faces[0])):
+            free += 1
+    return free
