@@ -10,6 +10,8 @@ from ._elevate import elevate_surface as elevate_surface
 from ._elevate import elevated_knot_vector as elevated_knot_vector
 from ._elevate import refine_surface as refine_surface
 from ._elevate import refinement_matrix as refinement_matrix
+from ._fit import CurveFit as CurveFit
+from ._fit import fit_curve as fit_curve
 from ._knots import KnotVector as KnotVector
 from ._knots import basis_derivatives as basis_derivatives
 from ._knots import basis_functions as basis_functions
@@ -18,6 +20,7 @@ from ._knots import local_basis_numpy as local_basis_numpy
 from ._surface import NurbsSurface as NurbsSurface
 
 __all__ = [
+    "CurveFit",
     "NurbsCurve",
     "NurbsSurface",
     "KnotVector",
@@ -27,6 +30,7 @@ __all__ = [
     "elevate_surface",
     "elevated_knot_vector",
     "find_span",
+    "fit_curve",
     "local_basis_numpy",
     "refine_surface",
     "refinement_matrix",
