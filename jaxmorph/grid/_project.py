@@ -1,0 +1,442 @@
+"""`project_surface_grid`: every CFD surface-grid node to (face, u, v) on a B-Rep (the paper, eq. 8).
+
+Steps (numpy/scipy set-up around one JAX kernel):
+
+1. Each face is sampled on a parameter grid (spaced about evenly in 3-D)
+   and its p-curves into dense polylines (`_trim`).  The grid samples
+   inside the trimmed domain and the p-curve samples are points of the
+   face, so the distance ``d0`` of a node to the nearest of them bounds its
+   distance to the B-Rep from above.
+2. A face is a candidate for a node when the node's nearest sample of that
+   face (KD-tree) is within ``d0 + band + h_f`` (``h_f``: the largest sample
+   cell of the face plus the p-curve sample spacing: every point of the
+   trimmed face is that close to a sample), so no face that could hold the
+   foot is missed.
+3. Batched Gauss-Newton with an active set on every (node, face)
+   candidate (`_newton`), from the nearest sample of the face; a foot that
+   is not on the surface is tried again from the next nearest samples.
+4. The foot must lie in the face's trimmed domain: inside the p-curve
+   polygon (even-odd), or the node within ``band`` of one of the face's
+   edges (nodes on edges and at corners).
+5. A node's faces: the nearest accepted foot, plus every other accepted foot
+   within ``band`` more whose node sits on one of that face's edges (a
+   joint node: it gets all its faces).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..brep import BRep
+from ._newton import invert_points
+from ._projected import ProjectedGrid
+from ._rows import curve_points_numpy, surface_points_numpy
+from ._trim import edge_proximity, face_polygon, inside
+
+__all__ = ["ProjectionError", "project_surface_grid"]
+
+#: Extra starts (the next nearest samples) for feet that did not land on the surface.
+_RESTARTS = 3
+
+
+class ProjectionError(ValueError):
+    """Nodes that could not be projected within tolerance; ``nodes`` lists them."""
+
+    def __init__(self, message: str, nodes: np.ndarray):
+        super().__init__(message)
+        self.nodes = nodes
+
+
+def _face_samples(surface, target: int = 8192, cap: int = 1024):
+    """Parameter grid and its points: about ``target`` points spaced evenly in 3-D.
+
+    Each direction gets at least two points per knot span; the counts
+    follow the lengths of the iso-parametric lines (measured on a coarse
+    grid) so that samples are about as far apart along u as along v.
+    """
+
+    def breaks(knots, degree):
+        k = np.asarray(knots)
+        n = k.size - degree - 1
+        return np.unique(k[degree:n + 1])
+
+    def axis(br, count):
+        per = max(2, int(np.ceil(count / (br.size - 1))))
+        pieces = [np.linspace(a, b, per, endpoint=False) for a, b in zip(br[:-1], br[1:])]
+        return np.concatenate(pieces + [[br[-1]]])
+
+    bu, bv = breaks(surface.knots_u, surface.degree_u), breaks(surface.knots_v, surface.degree_v)
+    cu, cv = axis(bu, 2 * (bu.size - 1) + 8), axis(bv, 2 * (bv.size - 1) + 8)
+    uu, vv = np.meshgrid(cu, cv, indexing="ij")
+    coarse = surface_points_numpy(surface, uu.ravel(), vv.ravel()).reshape(cu.size, cv.size, 3)
+    length_u = float(np.linalg.norm(np.diff(coarse, axis=0), axis=-1).sum(0).max())
+    length_v = float(np.linalg.norm(np.diff(coarse, axis=1), axis=-1).sum(1).max())
+    h = np.sqrt(max(length_u * length_v, 1e-300) / target)
+    nu = int(np.clip(max(2 * (bu.size - 1), np.ceil(length_u / h)), 8, cap))
+    nv = int(np.clip(max(2 * (bv.size - 1), np.ceil(length_v / h)), 8, cap))
+    us, vs = axis(bu, nu), axis(bv, nv)
+    uu, vv = np.meshgrid(us, vs, indexing="ij")
+    pts = surface_points_numpy(surface, uu.ravel(), vv.ravel()).reshape(us.size, vs.size, 3)
+    # the largest cell diagonal bounds how far a surface point is from its nearest sample
+    d1 = np.linalg.norm(pts[1:, 1:] - pts[:-1, :-1], axis=-1)
+    d2 = np.linalg.norm(pts[1:, :-1] - pts[:-1, 1:], axis=-1)
+    diam = float(max(d1.max(), d2.max()))
+    return uu.ravel(), vv.ravel(), pts.reshape(-1, 3), diam
+
+
+def _restart(surface, x, reach, uu, vv, pts, sel, u, v, d, ok, max_iterations, k: int = 24):
+    """Try feet again from other near samples, far in (u, v) from the foot found; keep the best.
+
+    Only samples within ``reach`` are tried: a foot that matters (within
+    the node's distance bound) has a sample that near.  All restarts of a
+    face run as one batch.
+    """
+    dist, near = cKDTree(pts).query(x, k=min(k, pts.shape[0]))
+    (u0, u1), (v0, v1) = surface.domain
+    du = (uu[near] - u[sel, None]) / (u1 - u0)
+    dv = (vv[near] - v[sel, None]) / (v1 - v0)
+    far = (np.hypot(du, dv) > 0.05) & (dist <= reach[:, None])
+    rank = np.cumsum(far, axis=1)
+    rows_all, starts = [], []
+    for r in range(_RESTARTS):
+        # the r-th nearest sample (within reach) that is far in (u, v) from the foot found
+        mine = far & (rank == r + 1)
+        rows = np.flatnonzero(np.any(mine, axis=1))
+        rows_all.append(rows)
+        starts.append(near[rows, np.argmax(mine[rows], axis=1)])
+    rows = np.concatenate(rows_all)
+    if rows.size == 0:
+        return
+    j = np.concatenate(starts)
+    u2, v2, d2, ok2 = invert_points(surface, x[rows], uu[j], vv[j], max_iterations)
+    for i in np.argsort(d2)[::-1]:  # the best last wins
+        t = sel[rows[i]]
+        if d2[i] < d[t]:
+            u[t], v[t], d[t], ok[t] = u2[i], v2[i], d2[i], ok2[i]
+
+
+def _box_distance(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.maximum(0.0, np.maximum(lo - x, x - hi)), axis=1)
+
+
+class _Progress:
+    """Prints a one-line progress display on stderr (or calls the user's callback)."""
+
+    def __init__(self, total: int, enabled, label: str):
+        self.total, self.done, self.label = total, 0, label
+        self.callback = enabled if callable(enabled) else None
+        if enabled is None:
+            enabled = total >= 50_000 and sys.stderr.isatty()
+        self.enabled = bool(enabled)
+        self.t0 = time.perf_counter()
+
+    def __call__(self, n: int, stage: str = ""):
+        self.done += n
+        if self.callback is not None:
+            self.callback(self.done, self.total, stage)
+        elif self.enabled:
+            frac = self.done / max(1, self.total)
+            bar = "#" * int(30 * frac)
+            sys.stderr.write(f"\r{self.label}: [{bar:<30}] {100 * frac:5.1f}% {stage:<24}"
+                             f"{time.perf_counter() - self.t0:6.1f} s")
+            sys.stderr.flush()
+
+    def close(self):
+        if self.enabled and self.callback is None:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def project_surface_grid(
+    brep: BRep,
+    nodes,
+    *,
+    tolerance: float = 1e-9,
+    joint_tolerance: float = 1e-5,
+    on_error: str = "raise",
+    cache=None,
+    progress=None,
+    max_iterations: int = 30,
+    joint_support: float = 3.0,
+    adapt_points: int = 200,
+) -> ProjectedGrid:
+    r"""Project surface-grid nodes onto a B-Rep: per node its face(s) and parameters (u, v).
+
+    Solves $\min_{(u, v) \in \Omega_f} |S_f(u, v) - s|$ for every node ``s``
+    over its candidate faces ``f`` (the paper's eq. 8), with $\Omega_f$ the
+    face's trimmed domain; nodes on edges and at corners get all their faces.
+
+    Args:
+        brep: the reference model.
+        nodes: ``(N, 3)`` node coordinates, in the grid's order (kept).
+        tolerance: largest accepted residual (distance to the B-Rep relative
+            to ``brep.diagonal()``) of a node inside one face.
+        joint_tolerance: the model's geometric tolerance, relative to the
+            diagonal: a node this close to an edge lies on it (it gets the
+            faces of that edge), and the largest accepted residual of such a
+            joint node (CAD edges are only within their tolerance of the
+            faces they join).
+        on_error: ``"raise"`` (a `ProjectionError`, a ValueError, listing
+            the nodes above tolerance) or ``"warn"`` (a warning; the result
+            is returned with the residuals showing which nodes).
+        cache: optional path of a ``.npz`` file: when it exists it is loaded
+            (refused with a ValueError if it was written for another B-Rep,
+            other nodes or other settings), otherwise the projection is
+            computed and saved there (atomically).
+        progress: None (a progress line on stderr for 50,000 nodes or more
+            when stderr is a terminal), True / False, or a callable
+            ``progress(done, total, stage)``.
+        max_iterations: Newton iterations per node (converged nodes stop
+            early; the batch stops when all have).
+        joint_support, adapt_points: settings of the update (see
+            `ProjectedGrid`): the Wendland-C0 support at joints in units of
+            the local node spacing, and the number of training points per
+            face of the parametric adaptation.
+
+    Returns:
+        A `ProjectedGrid`.
+    """
+    nodes = np.asarray(nodes, dtype=np.float64)
+    if nodes.ndim != 2 or nodes.shape[1] != 3 or nodes.shape[0] < 1:
+        raise ValueError(f"nodes must have shape (N, 3), got {nodes.shape}")
+    if not np.all(np.isfinite(nodes)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(nodes), axis=1))[0])
+        raise ValueError(f"nodes must be finite; node {bad} is {nodes[bad].tolist()}")
+    if on_error not in ("raise", "warn"):
+        raise ValueError(f"on_error must be 'raise' or 'warn', got {on_error!r}")
+    for name, value in (("tolerance", tolerance), ("joint_tolerance", joint_tolerance),
+                        ("joint_support", joint_support)):
+        if not float(value) > 0:
+            raise ValueError(f"{name} must be positive, got {value!r}")
+    settings = dict(tolerance=float(tolerance), joint_tolerance=float(joint_tolerance),
+                    joint_support=float(joint_support), adapt_points=int(adapt_points))
+    if cache is not None:
+        from ._cache import cache_exists, load_grid
+
+        if cache_exists(cache):
+            grid = load_grid(cache, brep, nodes, settings)
+            _report(grid, on_error)
+            return grid
+
+    grid = _project(brep, nodes, settings, max_iterations, progress)
+    if cache is not None:
+        from ._cache import save_grid
+
+        save_grid(grid, cache)
+    _report(grid, on_error)
+    return grid
+
+
+def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int, progress) -> ProjectedGrid:
+    n = nodes.shape[0]
+    n_faces = len(brep.faces)
+    diag = float(brep.diagonal())
+    band = settings["joint_tolerance"] * diag
+    bar = _Progress(n * 2, progress, "projecting surface grid")
+
+    # 1. samples: face grids, p-curve polygons, valid B-Rep points
+    samples, polygons, valid = [], [], []
+    for face in brep.faces:
+        uu, vv, pts, diam = _face_samples(face.surface)
+        poly = face_polygon(face)
+        if face.loops:
+            # grid samples inside the trimmed domain and the p-curve samples: points of the face
+            inner = inside(poly, np.stack([uu, vv], axis=1))
+            buv = poly.sample_uv
+            bxyz = surface_points_numpy(face.surface, buv[:, 0], buv[:, 1])
+            same = poly.sample_coedge[1:] == poly.sample_coedge[:-1]
+            steps = np.linalg.norm(np.diff(bxyz, axis=0), axis=1)[same]
+            gap = float(np.max(steps, initial=0.0))
+            uu = np.concatenate([uu[inner], buv[:, 0]])
+            vv = np.concatenate([vv[inner], buv[:, 1]])
+            pts = np.concatenate([pts[inner], bxyz])
+            diam += gap
+        samples.append((uu, vv, pts, diam))
+        polygons.append(poly)
+        valid.append(pts)
+    d0, _ = cKDTree(np.concatenate(valid)).query(nodes)
+
+    # 2-3. candidates and Newton, face by face
+    pair_node, pair_face, pair_u, pair_v, pair_d = [], [], [], [], []
+    for f, (uu, vv, pts, diam) in enumerate(samples):
+        reach = d0 + band + diam
+        cand = np.flatnonzero(_box_distance(nodes, pts.min(0), pts.max(0)) <= reach)
+        if cand.size == 0:
+            continue
+        dist, idx = cKDTree(pts).query(nodes[cand], distance_upper_bound=float(reach[cand].max()))
+        ok = dist <= reach[cand]
+        cand, idx = cand[ok], idx[ok]
+        if cand.size == 0:
+            continue
+        surface = brep.faces[f].surface
+        u, v, d, ok = invert_points(surface, nodes[cand], uu[idx], vv[idx], max_iterations,
+                                    progress=lambda k, f=f: bar(0, f"face {f}"))
+        # feet off the surface may be local minima (e.g. the wrong side of a thin trailing
+        # edge): try again from the next nearest samples and keep the best
+        again = np.flatnonzero(d > band)
+        if again.size:
+            _restart(surface, nodes[cand[again]], reach[cand[again]], uu, vv, pts, again, u, v, d, ok,
+                     max_iterations)
+        # Gauss-Newton is slow, and its stopping rule (residual normal within 1e-8) loose, far
+        # from a face: the feet that matter there (a node's best candidates) are finished by Newton
+        slow = np.flatnonzero((~ok | (d > band)) & (d <= d0[cand] + band))
+        if slow.size:
+            u[slow], v[slow], d[slow], _ = invert_points(surface, nodes[cand[slow]], u[slow], v[slow],
+                                                         max_iterations, angle=1e-14, newton=True)
+        pair_node.append(cand)
+        pair_face.append(np.full(cand.size, f))
+        pair_u.append(u)
+        pair_v.append(v)
+        pair_d.append(d)
+    bar(n, "feet found")
+    pair_node = np.concatenate(pair_node)
+    pair_face = np.concatenate(pair_face)
+    pair_u = np.concatenate(pair_u)
+    pair_v = np.concatenate(pair_v)
+    pair_d = np.concatenate(pair_d)
+
+    # 4. trimmed domains: polygon test, or the node on one of the face's edges
+    in_poly = np.zeros(pair_node.size, bool)
+    for f in range(n_faces):
+        sel = np.flatnonzero(pair_face == f)
+        if sel.size:
+            if brep.faces[f].loops:
+                in_poly[sel] = inside(polygons[f], np.stack([pair_u[sel], pair_v[sel]], axis=1))
+            else:
+                in_poly[sel] = True
+    hits = edge_proximity(brep, nodes, band)
+    coedge, t_on, d_edge = _boundary_of_pairs(brep, polygons, hits, pair_node, pair_face, pair_u,
+                                              pair_v, n)
+    on_edge = coedge >= 0
+    accepted = in_poly | on_edge
+
+    # 5. the node's faces
+    key = np.where(accepted, pair_d, np.inf)
+    best_d = np.full(n, np.inf)
+    np.minimum.at(best_d, pair_node, key)
+    is_best = accepted & (key == best_d[pair_node])
+    # one best pair per node (ties: the first)
+    first = np.full(n, -1)
+    order = np.flatnonzero(is_best)
+    first[pair_node[order[::-1]]] = order[::-1]
+    keep = np.zeros(pair_node.size, bool)
+    keep[first[first >= 0]] = True
+    joint = accepted & on_edge & (pair_d <= best_d[pair_node] + band)
+    # a joint needs its best face to be on the edge too
+    best_on_edge = np.zeros(n, bool)
+    best_on_edge[pair_node[keep]] = on_edge[keep]
+    keep |= joint & best_on_edge[pair_node]
+    failed_nodes = np.flatnonzero(first < 0)
+    if failed_nodes.size:
+        # no foot in any trimmed domain: keep the nearest untrimmed one, flagged by its residual
+        any_d = np.full(n, np.inf)
+        np.minimum.at(any_d, pair_node, pair_d)
+        nearest = np.full(n, -1)
+        cand = np.flatnonzero(pair_d == any_d[pair_node])
+        nearest[pair_node[cand[::-1]]] = cand[::-1]
+        keep[nearest[failed_nodes]] = True
+        best_d[failed_nodes] = any_d[failed_nodes]
+    missing = np.setdiff1d(np.arange(n), pair_node)
+    if missing.size:  # cannot happen with the bound above; guard anyway
+        raise RuntimeError(f"project_surface_grid: nodes without a candidate face: {missing[:10]}")
+    sel = np.flatnonzero(keep)
+    order = np.lexsort((pair_node[sel], pair_face[sel]))
+    sel = sel[order]
+    bar(n, "done")
+    bar.close()
+    residual = best_d / diag
+    outside = np.zeros(n, bool)
+    outside[failed_nodes] = True
+    return ProjectedGrid(
+        brep, nodes,
+        pair_node=pair_node[sel], pair_face=pair_face[sel], pair_u=pair_u[sel], pair_v=pair_v[sel],
+        pair_distance=pair_d[sel], pair_coedge=coedge[sel], pair_t=t_on[sel],
+        pair_edge_distance=d_edge[sel], residual=residual, outside=outside, **settings,
+    )
+
+
+def _boundary_of_pairs(brep, polygons, hits, pair_node, pair_face, pair_u, pair_v, n):
+    """For every pair: the face's coedge the node lies on (-1: none), its parameter and distance."""
+    m = pair_node.size
+    coedge = np.full(m, -1, dtype=np.int64)
+    t_on = np.zeros(m)
+    d_edge = np.full(m, np.inf)
+    if hits.node.size == 0:
+        return coedge, t_on, d_edge
+    n_faces = len(brep.faces)
+    # expand each hit over the coedges that use its edge
+    h_idx, h_face, h_co = [], [], []
+    lookup = {}
+    for f, poly in enumerate(polygons):
+        for c, (li, ci) in enumerate(poly.coedges):
+            lookup.setdefault(brep.faces[f].loops[li].coedges[ci].edge, []).append((f, c))
+    for k, e in enumerate(hits.edge):
+        for f, c in lookup.get(int(e), ()):
+            h_idx.append(k)
+            h_face.append(f)
+            h_co.append(c)
+    if not h_idx:
+        return coedge, t_on, d_edge
+    h_idx = np.asarray(h_idx)
+    h_face = np.asarray(h_face)
+    h_co = np.asarray(h_co)
+    h_node = hits.node[h_idx]
+    pair_key = pair_node * n_faces + pair_face
+    order = np.argsort(pair_key, kind="stable")
+    sorted_keys = pair_key[order]
+    h_key = h_node * n_faces + h_face
+    pos = np.searchsorted(sorted_keys, h_key)
+    pos = np.clip(pos, 0, max(0, m - 1))
+    found = sorted_keys[pos] == h_key
+    h_pair = order[pos]
+    h_idx, h_face, h_co, h_pair = h_idx[found], h_face[found], h_co[found], h_pair[found]
+    # the coedge's parameter of the foot, and how far its p-curve point is from the foot in (u, v)
+    h_t = hits.t[h_idx].copy()
+    h_gap = np.zeros(h_idx.size)
+    for f, poly in enumerate(polygons):
+        for c, (li, ci) in enumerate(poly.coedges):
+            sel = np.flatnonzero((h_face == f) & (h_co == c))
+            if sel.size == 0:
+                continue
+            co = brep.faces[f].loops[li].coedges[ci]
+            edge = brep.edges[co.edge]
+            uv = np.stack([pair_u[h_pair[sel]], pair_v[h_pair[sel]]], axis=1)
+            if edge.degenerate or edge.curve is None:
+                # a pole: any parameter of the p-curve maps to the vertex; take the nearest sample
+                mine = poly.sample_coedge == c
+                _, j = cKDTree(poly.sample_uv[mine]).query(uv)
+                h_t[sel] = poly.sample_t[mine][j]
+            lo, hi = co.pcurve.domain
+            h_t[sel] = np.clip(h_t[sel], lo, hi)
+            h_gap[sel] = np.linalg.norm(curve_points_numpy(co.pcurve, h_t[sel]) - uv, axis=1)
+    # per pair, the hit whose p-curve point is nearest to the foot (seams: the right side)
+    rank = np.lexsort((h_gap, h_pair))
+    h_pair_sorted = h_pair[rank]
+    first = np.ones(rank.size, bool)
+    first[1:] = h_pair_sorted[1:] != h_pair_sorted[:-1]
+    best = rank[first]
+    coedge[h_pair[best]] = h_co[best]
+    t_on[h_pair[best]] = h_t[best]
+    d_edge[h_pair[best]] = hits.distance[h_idx[best]]
+    return coedge, t_on, d_edge
+
+
+def _report(grid: ProjectedGrid, on_error: str) -> None:
+    bad = grid.failed_nodes()
+    if bad.size == 0:
+        return
+    where = {True: ", outside every trimmed domain", False: ""}
+    shown = ", ".join(f"{int(i)} (residual {grid.residual[i]:.3g}{where[bool(grid.outside[i])]}"
+                      f", face {int(grid.face[i])})" for i in bad[:10])
+    more = f" and {bad.size - 10} more" if bad.size > 10 else ""
+    msg = (f"project_surface_grid: {bad.size} of {grid.n_nodes} nodes are not on the B-Rep within "
+           f"tolerance {grid.tolerance:g} (joint nodes: {grid.joint_tolerance:g}) of its diagonal: "
+           f"nodes {shown}{more}")
+    if on_error == "raise":
+        raise ProjectionError(msg, bad)
+    warnings.warn(msg, stacklevel=3)

@@ -1,0 +1,306 @@
+"""`ProjectedGrid`: a surface grid's (face, u, v) on a reference B-Rep, and its update after a morph."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+from scipy.spatial import cKDTree
+
+from ..brep import BRep
+from ._adapt import Sparse, adapt_face, face_plan, wendland_matrix
+from ._rows import apply_rows, surface_rows
+
+__all__ = ["ProjectedGrid"]
+
+_CORRESPONDENCES = ("parameter", "arclength")
+
+
+def _is_traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _same_array(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    if _is_traced(a) or _is_traced(b):
+        return False
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and bool(np.array_equal(a, b))
+
+
+class ProjectedGrid:
+    """A surface grid projected onto a reference B-Rep (see `project_surface_grid`).
+
+    Every node has one or more *pairs* ``(face, u, v)``: one for a node
+    inside a face, one per face for a node on a joint (edge or corner).
+    Pairs are stored grouped by face.
+
+    Attributes (numpy, per node, in the grid's order):
+        face, u, v: the nearest face and the node's parameters on it.
+        residual: distance to the B-Rep relative to the diagonal.
+        n_faces: number of faces of each node (2 or more on a joint).
+        outside: True where no face's trimmed domain held the foot.
+
+    The update after a morph is `update`; it is pure JAX (jit-able,
+    differentiable in the morphed B-Rep's arrays).  Set-up that depends only
+    on the reference is computed once, on first use.
+    """
+
+    def __init__(self, brep: BRep, nodes, *, pair_node, pair_face, pair_u, pair_v, pair_distance,
+                 pair_coedge, pair_t, pair_edge_distance, residual, outside, tolerance: float,
+                 joint_tolerance: float, joint_support: float = 3.0, adapt_points: int = 200):
+        self.brep = brep
+        self.nodes = np.asarray(nodes, dtype=np.float64)
+        self.pair_node = np.asarray(pair_node, dtype=np.int64)
+        self.pair_face = np.asarray(pair_face, dtype=np.int64)
+        self.pair_u = np.asarray(pair_u, dtype=np.float64)
+        self.pair_v = np.asarray(pair_v, dtype=np.float64)
+        self.pair_distance = np.asarray(pair_distance, dtype=np.float64)
+        self.pair_coedge = np.asarray(pair_coedge, dtype=np.int64)
+        self.pair_t = np.asarray(pair_t, dtype=np.float64)
+        self.pair_edge_distance = np.asarray(pair_edge_distance, dtype=np.float64)
+        self.residual = np.asarray(residual, dtype=np.float64)
+        self.outside = np.asarray(outside, dtype=bool)
+        self.tolerance = float(tolerance)
+        self.joint_tolerance = float(joint_tolerance)
+        self.joint_support = float(joint_support)
+        self.adapt_points = int(adapt_points)
+        n = self.nodes.shape[0]
+        if np.any(np.diff(self.pair_face) < 0):
+            raise ValueError("pairs must be grouped by face (pair_face non-decreasing)")
+        self.n_faces = np.bincount(self.pair_node, minlength=n)
+        if np.any(self.n_faces == 0):
+            raise ValueError(f"nodes without a face: {np.flatnonzero(self.n_faces == 0)[:10].tolist()}")
+        best = np.full(n, -1)
+        order = np.lexsort((self.pair_distance, self.pair_node))
+        first = np.ones(order.size, bool)
+        first[1:] = self.pair_node[order][1:] != self.pair_node[order][:-1]
+        best[self.pair_node[order[first]]] = order[first]
+        self._best = best
+        self.face = self.pair_face[best]
+        self.u = self.pair_u[best]
+        self.v = self.pair_v[best]
+        self._plan = None
+        self._face_plans: dict[int, object] = {}
+        self._jit = None
+        self._jit_parameters = None
+
+    # -- description ----------------------------------------------------------
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.nodes.shape[0])
+
+    @property
+    def joint(self) -> np.ndarray:
+        """Nodes on joints (two or more faces)."""
+        return self.n_faces >= 2
+
+    def failed_nodes(self) -> np.ndarray:
+        """Nodes above tolerance (joint nodes: above the joint tolerance) or outside every domain."""
+        limit = np.where(self.joint, self.joint_tolerance, self.tolerance)
+        return np.flatnonzero((self.residual > limit) | self.outside)
+
+    def pairs(self, node: int) -> list[tuple[int, float, float]]:
+        """``[(face, u, v), ...]`` of one node."""
+        sel = np.flatnonzero(self.pair_node == node)
+        return [(int(self.pair_face[k]), float(self.pair_u[k]), float(self.pair_v[k])) for k in sel]
+
+    def __repr__(self) -> str:
+        return (f"ProjectedGrid({self.n_nodes} nodes on {len(self.brep.faces)} faces, "
+                f"{int(self.joint.sum())} on joints, max residual {self.residual.max():.3g})")
+
+    # -- static set-up ----------------------------------------------------------
+
+    def _setup(self):
+        if self._plan is not None:
+            return self._plan
+        n_faces = len(self.brep.faces)
+        blocks = []
+        starts = np.searchsorted(self.pair_face, np.arange(n_faces + 1))
+        for f in range(n_faces):
+            a, b = int(starts[f]), int(starts[f + 1])
+            if a == b:
+                blocks.append(None)
+                continue
+            surface = self.brep.faces[f].surface
+            blocks.append((a, b) + surface_rows(surface, self.pair_u[a:b], self.pair_v[a:b]))
+        joint_pair = np.flatnonzero(self.n_faces[self.pair_node] >= 2)
+        spread = Sparse(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        if joint_pair.size:
+            joint_nodes = np.unique(self.pair_node[joint_pair])
+            nn, _ = cKDTree(self.nodes).query(self.nodes[joint_nodes], k=2)
+            h = float(np.median(nn[:, 1]))
+            sigma = self.joint_support * h
+            rows, cols, vals = [], [], []
+            single = self.n_faces[self.pair_node] == 1
+            for f in range(n_faces):
+                a, b = int(starts[f]), int(starts[f + 1])
+                centers = joint_pair[(joint_pair >= a) & (joint_pair < b)]
+                others = a + np.flatnonzero(single[a:b])
+                if centers.size == 0 or others.size == 0 or not sigma > 0:
+                    continue
+                m = wendland_matrix(self.nodes[self.pair_node[centers]], self.nodes[self.pair_node[others]],
+                                    sigma)
+                rows.append(self.pair_node[others[m.rows]])
+                # columns index the joint pairs (position in joint_pair)
+                cols.append(np.searchsorted(joint_pair, centers[m.cols]))
+                vals.append(m.vals)
+            if rows:
+                spread = Sparse(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals))
+        self._plan = dict(blocks=blocks, starts=starts, joint_pair=joint_pair, spread=spread,
+                          count=self.n_faces.astype(np.float64))
+        return self._plan
+
+    def _face_plan(self, f: int):
+        if f not in self._face_plans:
+            plan = self._setup()
+            a, b = int(plan["starts"][f]), int(plan["starts"][f + 1])
+            face = self.brep.faces[f]
+            keys = tuple((li, ci) for li, loop in enumerate(face.loops) for ci in range(len(loop.coedges)))
+            uv = np.stack([self.pair_u[a:b], self.pair_v[a:b]], axis=1)
+            self._face_plans[f] = face_plan(face, uv, self.pair_coedge[a:b], self.pair_t[a:b], keys,
+                                            self.adapt_points, self.joint_support)
+        return self._face_plans[f]
+
+    # -- update -------------------------------------------------------------------
+
+    def _check_structure(self, morphed: BRep) -> None:
+        ref = self.brep
+        if not isinstance(morphed, BRep):
+            raise ValueError(f"morphed must be a BRep, got {type(morphed).__name__}")
+        if len(morphed.faces) != len(ref.faces):
+            raise ValueError(f"morphed has {len(morphed.faces)} faces, the reference {len(ref.faces)}")
+        for f, (a, b) in enumerate(zip(ref.faces, morphed.faces)):
+            if [len(lp.coedges) for lp in a.loops] != [len(lp.coedges) for lp in b.loops]:
+                raise ValueError(f"morphed face {f}: loops/coedges differ from the reference's")
+            if a.surface.control_points.shape != b.surface.control_points.shape:
+                raise ValueError(f"morphed face {f}: control net shape differs from the reference's")
+
+    def changed_faces(self, morphed: BRep) -> tuple[int, ...]:
+        """Faces whose trimming (p-curves) differs from the reference, or is traced."""
+        out = []
+        for f, (a, b) in enumerate(zip(self.brep.faces, morphed.faces)):
+            if not a.loops:
+                continue
+            for la, lb in zip(a.loops, b.loops):
+                if any(ca.pcurve.knots != cb.pcurve.knots or ca.pcurve.degree != cb.pcurve.degree
+                       or not _same_array(ca.pcurve.control_points, cb.pcurve.control_points)
+                       or not _same_array(ca.pcurve.weights, cb.pcurve.weights)
+                       for ca, cb in zip(la.coedges, lb.coedges)):
+                    out.append(f)
+                    break
+        return tuple(out)
+
+    def _adapt_set(self, morphed: BRep, adapt) -> tuple[int, ...]:
+        if adapt is None:
+            return self.changed_faces(morphed)
+        faces = tuple(sorted({int(f) for f in adapt}))
+        for f in faces:
+            if not 0 <= f < len(self.brep.faces):
+                raise ValueError(f"adapt: face {f} out of range")
+        return tuple(f for f in faces if self.brep.faces[f].loops)
+
+    def parameters(self, morphed: BRep, adapt=None, correspondence: str = "parameter"):
+        """Parameters ``(P, 2)`` of every pair (grouped by face, as ``pair_face``) on the morphed B-Rep.
+
+        Faces whose trimming did not change keep their parameters exactly;
+        the others are adapted (see :mod:`jaxmorph.grid._adapt`).
+        """
+        self._check_structure(morphed)
+        if correspondence not in _CORRESPONDENCES:
+            raise ValueError(f"correspondence must be one of {_CORRESPONDENCES}, got {correspondence!r}")
+        adapted = self._adapt_set(morphed, adapt)
+        self._setup()
+        for f in adapted:
+            self._face_plan(f)
+        if self._jit_parameters is None:
+            self._jit_parameters = eqx.filter_jit(self._parameters)
+        return self._jit_parameters(morphed, adapted, correspondence)
+
+    def _parameters(self, morphed: BRep, adapted: tuple[int, ...], correspondence: str):
+        plan = self._setup()
+        uv = jnp.asarray(np.stack([self.pair_u, self.pair_v], axis=1))
+        for f in adapted:
+            a, b = int(plan["starts"][f]), int(plan["starts"][f + 1])
+            if a == b:
+                continue
+            new = adapt_face(self._face_plan(f), self.brep.faces[f], morphed.faces[f], correspondence)
+            uv = uv.at[a:b].set(new)
+        return uv
+
+    def update(self, morphed: BRep, adapt=None, correspondence: str = "parameter") -> Float[Array, "n 3"]:
+        r"""New node coordinates ``(N, 3)`` on the morphed B-Rep, in the grid's order.
+
+        $\hat s = \hat S(\hat u, \hat v)$ per pair; nodes on joints take the
+        average over their faces and their neighbours on each face are
+        moved by a local Wendland-C0 interpolation of the difference.
+
+        Args:
+            morphed: the morphed B-Rep (same topology as the reference).
+            adapt: faces whose parameters are adapted to new p-curves: None
+                (those whose p-curves differ from the reference's or are
+                traced under jit -- a jitted function that takes the whole
+                morphed B-Rep as an argument traces all of them), or a
+                sequence of face numbers (``()``: none).
+            correspondence: ``"parameter"`` or ``"arclength"``, how training
+                points on the reference and morphed p-curves are paired
+                (see :mod:`jaxmorph.grid._adapt`).
+
+        Differentiable in every array of ``morphed`` (``jax.jacfwd`` of the
+        nodes with respect to a design vector through `morph_brep` works).
+        """
+        self._check_structure(morphed)
+        if correspondence not in _CORRESPONDENCES:
+            raise ValueError(f"correspondence must be one of {_CORRESPONDENCES}, got {correspondence!r}")
+        adapted = self._adapt_set(morphed, adapt)
+        self._setup()
+        for f in adapted:
+            self._face_plan(f)
+        if self._jit is None:
+            self._jit = eqx.filter_jit(self._update)
+        return self._jit(morphed, adapted, correspondence)
+
+    def _update(self, morphed: BRep, adapted: tuple[int, ...], correspondence: str):
+        plan = self._setup()
+        adapted = set(adapted)
+        uv_all = self._parameters(morphed, tuple(adapted), correspondence) if adapted else None
+        pieces = []
+        for f, block in enumerate(plan["blocks"]):
+            if block is None:
+                continue
+            a, b, idx, values = block
+            s = morphed.faces[f].surface
+            if f in adapted:
+                pieces.append(s.evaluate(uv_all[a:b, 0], uv_all[a:b, 1]))
+            else:
+                w = None if s.weights is None else s.weights.reshape(-1)
+                pieces.append(apply_rows(idx, values, s.control_points.reshape(-1, 3), w))
+        x_pair = jnp.concatenate(pieces, axis=0)
+        n = self.n_nodes
+        node = jnp.asarray(self.pair_node)
+        if plan["joint_pair"].size == 0:
+            return jnp.zeros((n, 3), x_pair.dtype).at[node].set(x_pair)
+        total = jnp.zeros((n, 3), x_pair.dtype).at[node].add(x_pair)
+        x = total / jnp.asarray(plan["count"])[:, None]
+        jp = jnp.asarray(plan["joint_pair"])
+        delta = x[node[jp]] - x_pair[jp]
+        return x + plan["spread"].apply(delta, n)
+
+    # -- cache ----------------------------------------------------------------------
+
+    def save(self, path) -> None:
+        """Write the projection to a ``.npz`` file (atomically), keyed by content hashes."""
+        from ._cache import save_grid
+
+        save_grid(self, path)
+
+    @classmethod
+    def load(cls, path, brep: BRep, nodes) -> ProjectedGrid:
+        """Read a projection saved for this B-Rep and these nodes (ValueError otherwise)."""
+        from ._cache import load_grid
+
+        return load_grid(path, brep, np.asarray(nodes, dtype=np.float64), None)

@@ -1,0 +1,214 @@
+"""Surface-grid update after a morph (issue 7): identity, jacfwd, and parametric adaptation.
+
+References: the surfaces evaluated at the stored parameters (identity),
+central finite differences (``jax.jacfwd``), OpenCASCADE's projection of the
+updated nodes onto the morphed faces, and an exact re-trimmed morph built
+by hand (`grid_cases.rotated_wing`: the wing turned about the body's axis,
+which moves the junction along the body of revolution) whose wing nodes
+must simply turn with it.
+"""
+
+from __future__ import annotations
+
+import grid_cases
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+from OCP.gp import gp_Pnt
+
+import jaxmorph as jm
+from jaxmorph.grid import project_surface_grid
+from jaxmorph.grid._trim import edge_proximity, face_polygon, inside
+from jaxmorph.io import surface_to_occ
+
+ANGLE = 3.0  # degrees the wing turns about the body's axis
+
+
+@pytest.fixture(scope="module")
+def case():
+    return grid_cases.wing_body_case()
+
+
+@pytest.fixture(scope="module")
+def grid(case):
+    brep, mesh = case
+    return project_surface_grid(brep, mesh.nodes)
+
+
+@pytest.fixture(scope="module")
+def rotated(case):
+    brep, _ = case
+    return grid_cases.rotated_wing(brep, ANGLE)
+
+
+def _occ_distance(brep, faces, x) -> np.ndarray:
+    """Distance of each point to its face (OCC, perpendicular feet; boundary points: to the edges)."""
+    occ = {}
+    out = np.empty(x.shape[0])
+    for i, (f, p) in enumerate(zip(faces, x)):
+        if f not in occ:
+            s = surface_to_occ(brep.faces[f].surface)
+            proj = GeomAPI_ProjectPointOnSurf()
+            proj.Init(s, *s.Bounds())
+            occ[f] = proj
+        occ[f].Perform(gp_Pnt(*p))
+        out[i] = occ[f].LowerDistance() if occ[f].NbPoints() else np.inf
+    return out
+
+
+def test_identity_on_the_reference(case, grid):
+    """On the reference model the update gives the feet: interior nodes exactly S(u, v)."""
+    brep, mesh = case
+    x = np.asarray(grid.update(brep))
+    single = grid.n_faces == 1
+    for f, face in enumerate(brep.faces):
+        sel = single & (grid.face == f)
+        np.testing.assert_allclose(x[sel], np.asarray(face.surface.evaluate(grid.u[sel], grid.v[sel])),
+                                   rtol=0, atol=1e-14)
+    diag = float(brep.diagonal())
+    assert np.linalg.norm(x - mesh.nodes, axis=1)[single & ~grid.joint].max() <= 1e-9 * diag
+    # joint nodes take the average of their faces' feet: within the model's own gap at the edge
+    gap = max(grid.pair_distance[grid.pair_node == i].max() for i in np.flatnonzero(grid.joint))
+    assert np.linalg.norm(x - mesh.nodes, axis=1)[grid.joint].max() <= gap
+    assert grid.changed_faces(brep) == ()
+
+
+def test_jacfwd_through_morph_brep_matches_finite_differences(case, grid):
+    brep, _ = case
+    morph = grid_cases.models.three_handle_morph(brep)
+
+    def f(b):
+        return grid.update(jm.morph_brep(brep, morph, [jnp.reshape(b, (3, 3))]))
+
+    b = jnp.asarray(np.random.default_rng(0).normal(size=9) * 0.05)
+    x = f(b)
+    jitted = jax.jit(f)
+    np.testing.assert_allclose(np.asarray(jitted(b)), np.asarray(x), rtol=0, atol=1e-14)
+    jac = np.asarray(jax.jacfwd(f)(b))
+    h = 1e-6
+    fd = np.stack([(np.asarray(f(b + h * e)) - np.asarray(f(b - h * e))) / (2 * h)
+                   for e in jnp.eye(9)], axis=-1)
+    assert np.abs(jac).max() > 0.1
+    np.testing.assert_allclose(jac, fd, atol=1e-8)
+    # the morphed nodes lie on the morphed faces (OCC)
+    morphed = jm.morph_brep(brep, morph, [jnp.reshape(b, (3, 3))])
+    single = np.flatnonzero(grid.n_faces == 1)
+    d = _occ_distance(morphed, grid.face[single], np.asarray(x)[single])
+    assert d.max() <= 1e-9 * float(morphed.diagonal())
+
+
+def test_retrimmed_face_is_adapted(case, grid, rotated):
+    """The body's trimming changes: nodes stay inside its new domain, on the B-Rep, no flips."""
+    brep, mesh = case
+    morphed, rot, fit_error = rotated
+    diag = float(brep.diagonal())
+    print(f"\nhand-made re-trimming: p-curve fit {fit_error:.1e} from the turned edges")
+    assert fit_error < 1e-5
+    assert grid.changed_faces(morphed) == (0,)
+    uv = np.asarray(grid.parameters(morphed))
+    x = np.asarray(grid.update(morphed))
+    # every node of the body inside the new domain (polygon), or exactly on its new boundary
+    body = grid.pair_face == 0
+    poly = face_polygon(morphed.faces[0])
+    ok = inside(poly, uv[body])
+    on_boundary = grid.pair_coedge[body] >= 0
+    assert np.all(ok | on_boundary)
+    snapped = np.flatnonzero(on_boundary & ~ok)
+    if snapped.size:  # those are on the new p-curves: within 1e-12 of the polygon's samples' curves
+        hits = edge_proximity(morphed, x[grid.pair_node[body][snapped]], 1e-6 * diag)
+        assert set(hits.node) == set(range(snapped.size))
+    # the wing turned rigidly: its nodes turn with it (joint nodes up to the averaging)
+    wing_only = np.array([all(f != 0 for f, _, _ in grid.pairs(i)) for i in range(grid.n_nodes)])
+    inner = wing_only & ~grid.joint
+    np.testing.assert_allclose(x[inner], mesh.nodes[inner] @ rot.T, rtol=0, atol=1e-12 * diag)
+    # the body's nodes moved along the body (the hole moved by about 3 degrees of its radius)
+    body_nodes = grid.face == 0
+    assert np.linalg.norm(x[body_nodes] - mesh.nodes[body_nodes], axis=1).max() > 1e-3
+    # all nodes on the morphed B-Rep: interior nodes on their face within 1e-9 (OCC)
+    single = np.flatnonzero(grid.n_faces == 1)
+    d = _occ_distance(morphed, grid.face[single], x[single])
+    print(f"interior nodes to the morphed faces (OCC): max {d.max() / diag:.1e} of the diagonal")
+    assert d.max() <= 1e-9 * diag
+    # joint nodes: within the model's gap of every face they join
+    again = project_surface_grid(morphed, x, joint_tolerance=1e-5)
+    joint_gap = again.residual[grid.joint].max()
+    print(f"joint nodes to the morphed B-Rep: max {joint_gap:.1e} of the diagonal")
+    assert joint_gap <= 1e-6
+    # no triangle flips its normal
+    tri = mesh.triangles
+
+    def normals(p):
+        n = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    cos = np.sum(normals(mesh.nodes) * normals(x), axis=1)
+    print(f"smallest cosine between a triangle's normals before and after: {cos.min():.4f}")
+    assert cos.min() > 0.9
+
+
+def test_adaptation_is_identity_when_trimming_is_unchanged(case, grid):
+    brep, _ = case
+    exact = np.asarray(grid.update(brep))
+    np.testing.assert_array_equal(np.asarray(grid.update(brep, adapt=())), exact)
+    forced = np.asarray(grid.parameters(brep, adapt=[0]))
+    ref = np.stack([grid.pair_u, grid.pair_v], axis=1)
+    # forced on face 0: the TPS of zero displacements is zero, so only the boundary nodes move
+    # (exactly onto their p-curves, which the B-Rep has within 1e-6 of its edges) and the
+    # neighbours their Wendland-C0 correction reaches
+    start = int(np.searchsorted(grid.pair_face, 0))
+    reached = np.zeros(grid.pair_face.size, bool)
+    reached[start + grid._face_plan(0).spread.rows] = True
+    untouched = (grid.pair_coedge < 0) & ~reached
+    assert untouched.sum() > 1000
+    np.testing.assert_array_equal(forced[untouched], ref[untouched])
+    assert np.abs(forced - ref).max() < 1e-5
+
+
+def test_jacfwd_through_the_adaptation(case, grid, rotated):
+    """d nodes / d s for p-curves moving from the reference (s = 0) to the re-trimmed ones (s = 1)."""
+    brep, _ = case
+    morphed, _, _ = rotated
+    old = [co.pcurve.control_points for lp in brep.faces[0].loops for co in lp.coedges]
+    new = [co.pcurve.control_points for lp in morphed.faces[0].loops for co in lp.coedges]
+
+    def blend(s):
+        import equinox as eqx
+
+        loops = []
+        k = 0
+        for lp in morphed.faces[0].loops:
+            coedges = []
+            for co in lp.coedges:
+                p = old[k] + s * (new[k] - old[k])
+                coedges.append(eqx.tree_at(lambda c: c.pcurve.control_points, co, p))
+                k += 1
+            loops.append(eqx.tree_at(lambda q: q.coedges, lp, tuple(coedges)))
+        face = eqx.tree_at(lambda fc: fc.loops, morphed.faces[0], tuple(loops))
+        return eqx.tree_at(lambda b: b.faces, morphed, (face,) + morphed.faces[1:])
+
+    def f(s):
+        return grid.update(blend(s), adapt=[0])[grid.face == 0]
+
+    s = jnp.asarray(0.6)
+    jac = np.asarray(jax.jacfwd(f)(s))
+    h = 1e-5
+    fd = (np.asarray(f(s + h)) - np.asarray(f(s - h))) / (2 * h)
+    assert np.abs(jac).max() > 1e-3
+    np.testing.assert_allclose(jac, fd, atol=1e-7)
+
+
+def test_update_checks_the_structure(case, grid):
+    brep, _ = case
+    with pytest.raises(ValueError, match="morphed must be a BRep"):
+        grid.update(np.zeros(3))
+    import equinox as eqx
+
+    fewer = eqx.tree_at(lambda b: b.faces, brep, brep.faces[:3])
+    with pytest.raises(ValueError, match="morphed has 3 faces, the reference 4"):
+        grid.update(fewer)
+    with pytest.raises(ValueError, match="adapt: face 7 out of range"):
+        grid.update(brep, adapt=[7])
+    with pytest.raises(ValueError, match="correspondence"):
+        grid.update(brep, correspondence="nearest")
