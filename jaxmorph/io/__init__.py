@@ -4,7 +4,8 @@
 the rest of the library (in particular :mod:`jaxmorph.nurbs`) stays free of
 them.  It is also the only package that imports meshio: CFD meshes (SU2, VTU,
 Gmsh) are read and written here (:func:`read_mesh`, :func:`write_mesh`,
-:class:`Mesh`).
+:class:`Mesh`), and CFD surface grids (SU2 markers, meshio formats, plot3d)
+by :func:`read_surface_grid`.
 """
 
 from ._brep_occ import brep_from_occ as brep_from_occ
@@ -22,3 +23,8 @@ from ._step import LENGTH_UNITS as LENGTH_UNITS
 from ._step import read_iges as read_iges
 from ._step import read_step as read_step
 from ._step import write_step as write_step
+from ._surface_grid import SurfaceGrid as SurfaceGrid
+from ._surface_grid import read_plot3d as read_plot3d
+from ._surface_grid import read_su2_markers as read_su2_markers
+from ._surface_grid import read_surface_grid as read_surface_grid
+from ._surface_grid import write_surface_grid as write_surface_grid
