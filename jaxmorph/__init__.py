@@ -24,6 +24,7 @@ from .nurbs import NurbsSurface as NurbsSurface  # noqa: E402
 from .rbf import RBFInterpolator as RBFInterpolator  # noqa: E402
 from .repair import G0Repair as G0Repair  # noqa: E402
 from .repair import G1Repair as G1Repair  # noqa: E402
+from .repair import Retrim as Retrim  # noqa: E402
 from .volume import VolumeDeformer as VolumeDeformer  # noqa: E402
 
 __version__ = "0.1.0"
@@ -41,6 +42,7 @@ __all__ = [
     "NurbsCurve",
     "NurbsSurface",
     "RBFInterpolator",
+    "Retrim",
     "VolumeDeformer",
     "__version__",
     "continuity",
