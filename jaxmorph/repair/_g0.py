@@ -109,6 +109,56 @@ def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_i
     return P + jnp.zeros_like(P).at[g_idx].add(dG * gm).at[n_idx].add(dN)
 
 
+def _groups(problems, surfaces) -> list[list[int]]:
+    """Faces grouped by size (powers of two of Gamma, spreading targets, test points, control
+    points), so that padding inside a group costs at most ~2x and one large face does not
+    make every face as large."""
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for k, (p, s) in enumerate(zip(problems, surfaces)):
+        key = (int(p.gamma.size).bit_length(), int(p.others.size).bit_length(),
+               int(p.r_idx.shape[0]).bit_length(),
+               int(s.control_points.shape[0] * s.control_points.shape[1]).bit_length())
+        groups.setdefault(key, []).append(k)
+    return list(groups.values())
+
+
+class _Bucket(eqx.Module):
+    """The padded, stacked G0 problems of a group of faces of similar size."""
+
+    P_ref: Float[Array, "f n 3"]
+    r_idx: Int[Array, "f t k"]
+    r_val: Float[Array, "f t k"]
+    e_idx: Int[Array, "f t ke"]
+    e_val: Float[Array, "f t ke"]
+    pinv: Float[Array, "f g t"]
+    g_idx: Int[Array, "f g"]
+    g_mask: Float[Array, "f g"]
+    n_idx: Int[Array, "f o"]
+    n_mask: Float[Array, "f o"]
+    faces: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, faces, surfaces, problems, n_edge_points: int):
+        nP = max(s.control_points.shape[0] * s.control_points.shape[1] for s in surfaces) + 1
+        nT = max(p.r_idx.shape[0] for p in problems)
+        kR = max(p.r_idx.shape[1] for p in problems)
+        kE = max(p.e_idx.shape[1] for p in problems)
+        nG = max(max(p.gamma.size for p in problems), 1)
+        nO = max(p.others.size for p in problems) + 1
+        pad_p = nP - 1  # the last row is always padding
+        self.P_ref = jnp.asarray(np.stack([
+            _pad(np.asarray(s.control_points).reshape(-1, 3), (nP, 3)) for s in surfaces]))
+        self.r_idx = jnp.asarray(np.stack([_pad(p.r_idx, (nT, kR), pad_p) for p in problems]))
+        self.r_val = jnp.asarray(np.stack([_pad(p.r_val, (nT, kR)) for p in problems]))
+        self.e_idx = jnp.asarray(np.stack([_pad(p.e_idx, (nT, kE), n_edge_points) for p in problems]))
+        self.e_val = jnp.asarray(np.stack([_pad(p.e_val, (nT, kE)) for p in problems]))
+        self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems]))
+        self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems]))
+        self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems]))
+        self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems]))
+        self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems]))
+        self.faces = tuple(faces)
+
+
 class G0Repair(eqx.Module):
     """G0 repair of morphed B-Reps, built once on the reference model.
 
@@ -133,6 +183,9 @@ class G0Repair(eqx.Module):
         reference: the (refined) reference model; morph this one.
         report: one `FaceRefinement` per deformable face that has shared edges.
         faces: the faces repaired.
+        buckets: the faces' padded problems, grouped by size (each group is
+            solved by one ``vmap``; a few groups instead of padding every face
+            to the largest one).
 
     Calling the repair on a morphed copy of ``reference`` (same shapes)
     returns the repaired `BRep`; it is a pure function of the arrays (jit,
@@ -140,17 +193,8 @@ class G0Repair(eqx.Module):
     """
 
     reference: BRep
-    P_ref: Float[Array, "f n 3"]
     Q_ref: Float[Array, "m 3"]
-    r_idx: Int[Array, "f t k"]
-    r_val: Float[Array, "f t k"]
-    e_idx: Int[Array, "f t ke"]
-    e_val: Float[Array, "f t ke"]
-    pinv: Float[Array, "f g t"]
-    g_idx: Int[Array, "f g"]
-    g_mask: Float[Array, "f g"]
-    n_idx: Int[Array, "f o"]
-    n_mask: Float[Array, "f o"]
+    buckets: tuple[_Bucket, ...]
     faces: tuple[int, ...] = eqx.field(static=True)
     edges: tuple[int, ...] = eqx.field(static=True)
     report: tuple[FaceRefinement, ...] = eqx.field(static=True)
@@ -206,38 +250,11 @@ class G0Repair(eqx.Module):
         for f in faces:
             sides = sides_of(refined, f, surfaces[f], per_span, n_arc, per_cell, newton_steps)
             problems.append(build_problem(f, surfaces[f], sides, offset, curves, rcond))
-        nF = len(problems)
-        n_pts = [surfaces[f].control_points.shape[0] * surfaces[f].control_points.shape[1]
-                 for f in faces]
-        nP = max(n_pts, default=0) + 1  # the last row is always padding
-        nT = max((p.r_idx.shape[0] for p in problems), default=1)
-        kR = max((p.r_idx.shape[1] for p in problems), default=1)
-        kE = max((p.e_idx.shape[1] for p in problems), default=1)
-        nG = max((p.gamma.size for p in problems), default=1)
-        nO = max((p.others.size for p in problems), default=0) + 1
-        pad_p = nP - 1
-        self.P_ref = jnp.asarray(np.stack([
-            _pad(np.asarray(surfaces[f].control_points).reshape(-1, 3), (nP, 3)) for f in faces
-        ]) if nF else np.zeros((0, nP, 3)))
         self.Q_ref = jnp.asarray(np.concatenate([all_q, np.zeros((1, 3))]))
-        self.r_idx = jnp.asarray(np.stack([_pad(p.r_idx, (nT, kR), pad_p) for p in problems])
-                                 if nF else np.zeros((0, nT, kR), int))
-        self.r_val = jnp.asarray(np.stack([_pad(p.r_val, (nT, kR)) for p in problems])
-                                 if nF else np.zeros((0, nT, kR)))
-        self.e_idx = jnp.asarray(np.stack([_pad(p.e_idx, (nT, kE), all_q.shape[0]) for p in problems])
-                                 if nF else np.zeros((0, nT, kE), int))
-        self.e_val = jnp.asarray(np.stack([_pad(p.e_val, (nT, kE)) for p in problems])
-                                 if nF else np.zeros((0, nT, kE)))
-        self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems])
-                                if nF else np.zeros((0, nG, nT)))
-        self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems])
-                                 if nF else np.zeros((0, nG), int))
-        self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems])
-                                  if nF else np.zeros((0, nG)))
-        self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems])
-                                 if nF else np.zeros((0, nO), int))
-        self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems])
-                                  if nF else np.zeros((0, nO)))
+        self.buckets = tuple(
+            _Bucket([faces[k] for k in group], [surfaces[faces[k]] for k in group],
+                    [problems[k] for k in group], all_q.shape[0])
+            for group in _groups(problems, [surfaces[f] for f in faces]))
         self.reference = refined
         self.faces = faces
         self.edges = edges
@@ -262,42 +279,50 @@ class G0Repair(eqx.Module):
                     "morph G0Repair.reference, not the original model"
                 )
 
-    def _arrays(self, brep: BRep):
-        nP = self.P_ref.shape[1]
+    def _arrays(self, brep: BRep, bucket: _Bucket):
+        nP = bucket.P_ref.shape[1]
         P = jnp.stack([jnp.pad(brep.faces[f].surface.control_points.reshape(-1, 3),
                                ((0, nP - brep.faces[f].surface.control_points.shape[0]
                                  * brep.faces[f].surface.control_points.shape[1]), (0, 0)))
-                       for f in self.faces])
-        Q = jnp.concatenate([brep.edges[e].curve.control_points for e in self.edges]
-                            + [jnp.zeros((1, 3))])
-        return P, Q
+                       for f in bucket.faces])
+        return P
+
+    def _edge_points(self, brep: BRep):
+        return jnp.concatenate([brep.edges[e].curve.control_points for e in self.edges]
+                               + [jnp.zeros((1, 3))])
 
     def __call__(self, brep: BRep) -> BRep:
         """The repaired B-Rep (``brep``: a morphed copy of ``self.reference``)."""
         self._check(brep)
         if not self.faces:
             return brep
-        P, Q = self._arrays(brep)
+        dQ = self._edge_points(brep) - self.Q_ref
         repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 9)
-        new = repair(P, P - self.P_ref, Q - self.Q_ref, self.r_idx, self.r_val, self.e_idx,
-                     self.e_val, self.pinv, self.g_idx, self.g_mask, self.n_idx, self.n_mask)
         surfaces = list(f.surface for f in brep.faces)
-        for k, f in enumerate(self.faces):
-            s = brep.faces[f].surface
-            nu, nv = s.control_points.shape[:2]
-            surfaces[f] = NurbsSurface(new[k, :nu * nv].reshape(nu, nv, 3), s.knots_u, s.knots_v,
-                                       s.degree_u, s.degree_v, s.weights)
+        for bk in self.buckets:
+            P = self._arrays(brep, bk)
+            new = repair(P, P - bk.P_ref, dQ, bk.r_idx, bk.r_val, bk.e_idx, bk.e_val, bk.pinv,
+                         bk.g_idx, bk.g_mask, bk.n_idx, bk.n_mask)
+            for k, f in enumerate(bk.faces):
+                s = brep.faces[f].surface
+                nu, nv = s.control_points.shape[:2]
+                surfaces[f] = NurbsSurface(new[k, :nu * nv].reshape(nu, nv, 3), s.knots_u, s.knots_v,
+                                           s.degree_u, s.degree_v, s.weights)
         return brep.with_surfaces(surfaces)
 
     def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
-        """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points, minus the
-        reference's own (displacement form, as the repair sees it)."""
+        """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points (in the order of
+        ``faces``), minus the reference's own (displacement form, as the repair sees it)."""
         self._check(brep)
-        P, Q = self._arrays(brep)
-        dP, dQ = P - self.P_ref, Q - self.Q_ref
+        dQ = self._edge_points(brep) - self.Q_ref
 
         def one(dP, r_idx, r_val, e_idx, e_val):
             r = _rows(r_idx, r_val, dP) - _rows(e_idx, e_val, dQ)
             return jnp.max(jnp.linalg.norm(r, axis=-1))
 
-        return jax.vmap(one)(dP, self.r_idx, self.r_val, self.e_idx, self.e_val)
+        gaps = {}
+        for bk in self.buckets:
+            out = jax.vmap(one)(self._arrays(brep, bk) - bk.P_ref, bk.r_idx, bk.r_val, bk.e_idx,
+                                bk.e_val)
+            gaps.update({f: out[k] for k, f in enumerate(bk.faces)})
+        return jnp.stack([gaps[f] for f in self.faces]) if self.faces else jnp.zeros(0)
