@@ -166,6 +166,11 @@ def test_jacfwd_through_morph_g0_g1_matches_central_differences(box, space, g0, 
     print(f"\n{backend}: max |jacfwd - central FD| {error:.1e} of max |J| {scale:.2e}")
     assert scale > 1e-3
     np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-6 * scale)
+    if backend == "jaxopt":  # reverse mode goes through the transposed KKT rule
+        w = np.random.default_rng(0).normal(size=jac.shape[0])
+        grad = eqx.filter_jit(jax.grad(lambda b, *a: points(b, *a) @ w))(B0, box, g0, repair)
+        bound = 1e-8 * (np.abs(w) @ np.abs(jac)).max()  # forward and reverse round-off differ
+        np.testing.assert_allclose(np.asarray(grad), w @ jac, rtol=0, atol=bound)
 
 
 def test_zero_morph_changes_nothing(box, g1, space):

@@ -19,7 +19,10 @@ $$\begin{pmatrix} \nabla^2_{xx}\varphi & A^T \\ A & 0 \end{pmatrix}
   \begin{pmatrix} \dot x \\ \dot\nu \end{pmatrix}
   = \begin{pmatrix} -\partial_\theta \nabla_x \varphi\, \dot\theta \\ \dot c \end{pmatrix}$$
 
-with the exact Hessian (second derivatives of $g$ included).  The rule is
+with the exact Hessian (second derivatives of $g$ included); both this system
+and the QPs get the augmented-Lagrangian term $\rho A^T A$ in their (1, 1)
+block ($\rho = \max |H|$; exact, since $A \dot x = \dot c$), without which the
+directions fixed by the constraints carry only $\mu$.  The rule is
 linear in the tangents, so reverse mode works through it too (JAX transposes
 it).  The constraint rows $A$ and the static data are constants: their
 tangents are ignored.
@@ -65,7 +68,12 @@ def _gauss_newton(residual, A, c, theta, data, mu, scale, tol, max_steps):
         J = jax.jacfwd(fun)(x)
         Q = J.T @ J + mu * eye
         q = J.T @ g + mu * x
-        step = qp.run(params_obj=(Q, q), params_eq=(A, c - A @ x)).params.primal
+        b = c - A @ x
+        # augmented Lagrangian term rho |A d - b|^2 / 2: the same QP solution, a better-conditioned
+        # KKT matrix (directions fixed by the constraints otherwise carry only mu)
+        rho = jnp.max(jnp.abs(Q))
+        step = qp.run(params_obj=(Q + rho * (A.T @ A), q - rho * (A.T @ b)),
+                      params_eq=(A, b)).params.primal
         return k + 1, x + step, jnp.max(jnp.abs(step))
 
     def cond(state):
@@ -102,9 +110,11 @@ def _solve_jvp(residual, options, primals, tangents):
     H = jax.jacfwd(gradient, argnums=0)(x, theta)
     _, dF = jax.jvp(lambda t: gradient(x, t), (theta,), (dtheta,))
     n, m = x.shape[0], A.shape[0]
-    K = jnp.block([[H, A.T], [A, jnp.zeros((m, m), A.dtype)]])
+    # first row plus rho A^T (A dx - dc) = 0: the same solution, a well-conditioned (1, 1) block
+    rho = jnp.max(jnp.abs(H))
+    K = jnp.block([[H + rho * (A.T @ A), A.T], [A, jnp.zeros((m, m), A.dtype)]])
     lu = jsl.lu_factor(K)
-    dx = jsl.lu_solve(lu, jnp.concatenate([-dF, dc]))[:n]
+    dx = jsl.lu_solve(lu, jnp.concatenate([-dF + rho * (A.T @ dc), dc]))[:n]
     return x, dx
 
 
