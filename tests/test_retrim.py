@@ -65,7 +65,8 @@ def _faces_where(brep, keep):
 class Case:
     """A model, its Retrim, a morph of its deformable faces and the shared jitted calls."""
 
-    def __init__(self, brep, deformable, handles, kernel, sigma, chord):
+    def __init__(self, name, brep, deformable, handles, kernel, sigma, chord):
+        self.name = name
         self.brep = brep
         self.deformable = deformable
         self.fixed = [i for i in range(len(brep.faces)) if i not in deformable]
@@ -99,7 +100,7 @@ def wing():
     # a Wendland morph around the root (support 1.8): the tip row (y = 3) and the planar tip cap
     # stay where they are, so every gap left in the model is the re-trimming's
     handles = [[0.0, 0.35, 0.0], [1.0, 0.35, 0.0], [0.5, 0.0, 0.0], [0.25, 1.0, 0.03], [0.95, 1.0, 0.03]]
-    return Case(brep, wing_faces, handles, "wendland_c2", 1.8, chord=1.0)
+    return Case("wing-body", brep, wing_faces, handles, "wendland_c2", 1.8, chord=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +108,7 @@ def stator():
     brep = brep_from_occ(_example("compressor_stator/make_stator.py").stator().wrapped, name="stator")
     blade = _faces_where(brep, lambda p: np.abs(p[:, 1]).max() < 0.2)  # hub and shroud rings are wider
     handles = [[0.0, 0.0, z] for z in (0.5, 0.7, 0.9)] + [[0.26, 0.07, z] for z in (0.5, 0.7, 0.9)]
-    return Case(brep, blade, handles, "inverse_multiquadric", 0.5, chord=0.3)
+    return Case("stator", brep, blade, handles, "inverse_multiquadric", 0.5, chord=0.3)
 
 
 @pytest.fixture(params=["wing", "stator"])
@@ -179,7 +180,7 @@ def _occ_projection_distance(surface, points) -> float:
 def test_new_intersection_lies_on_both_surfaces(case, seed):
     m, out, points = case.run(seed)
     tol = 1e-8 * case.diag
-    moved = 0.0
+    moved = on_both = projected = 0.0
     _, before = case.call(case.retrim, case.reference)
     for jp, j, j0 in zip(points, case.retrim.junctions, before):
         sa, sb = out.faces[j.face_a].surface, out.faces[j.face_b].surface
@@ -187,15 +188,21 @@ def test_new_intersection_lies_on_both_surfaces(case, seed):
         xb = occ_surface_d0(surface_to_occ(sb), jp.st[:, 0], jp.st[:, 1])
         assert np.abs(xa - xb).max() <= tol
         assert np.abs(xa - np.asarray(jp.points)).max() <= tol
+        on_both = max(on_both, float(np.linalg.norm(xa - xb, axis=1).max()))
         moved = max(moved, float(np.abs(np.asarray(jp.points) - np.asarray(j0.points)).max()))
         # the fitted edge curve, between the sample points too, projected by OCC on both surfaces
         t = np.linspace(*out.edges[j.edge].range, 41)[1:-1]
         on_curve = occ_curve_d0(curve_to_occ(out.edges[j.edge].curve), t)
-        assert _occ_projection_distance(sa, on_curve) <= tol
-        assert _occ_projection_distance(sb, on_curve) <= tol
-    assert moved > 1e-3 * case.diag  # the morph did move the junctions
+        for surface in (sa, sb):
+            projected = max(projected, _occ_projection_distance(surface, on_curve))
     # every edge (junctions, trailing-edge lines and all others): curve on both faces' p-curves
     gaps = _occ_g0(out)
+    d = case.diag
+    print(f"\n{case.name} seed {seed}: junction moved {moved / d:.2e}, points on both surfaces "
+          f"{on_both / d:.2e}, fitted curves projected by OCC {projected / d:.2e}, largest edge gap "
+          f"{max(gaps.values()) / d:.2e} (of the diagonal)")
+    assert projected <= tol
+    assert moved > 1e-3 * d  # the morph did move the junctions
     assert max(gaps.values()) <= tol, gaps
 
 
@@ -267,9 +274,11 @@ def test_matches_the_occ_section(case, seed):
         assert sections, f"edge {j.edge}: OCC found no intersection"
         ours = out.edges[j.edge].curve
         lo, hi = out.edges[j.edge].range
-        assert _distances(theirs, [(curve_to_occ(ours), lo, hi)]).max() <= 1e-6 * case.diag
-        assert _distances(occ_curve_d0(curve_to_occ(ours), np.linspace(lo, hi, 60)), sections).max() \
-            <= 1e-6 * case.diag
+        to_ours = _distances(theirs, [(curve_to_occ(ours), lo, hi)]).max()
+        to_theirs = _distances(occ_curve_d0(curve_to_occ(ours), np.linspace(lo, hi, 60)), sections).max()
+        print(f"\n{case.name} seed {seed} edge {j.edge}: OCC section to ours {to_ours / case.diag:.2e}, "
+              f"ours to the section {to_theirs / case.diag:.2e} (of the diagonal)")
+        assert max(to_ours, to_theirs) <= 1e-6 * case.diag
 
 
 def test_export_is_valid_and_reimports_with_the_same_topology(case, tmp_path):
@@ -282,7 +291,11 @@ def test_export_is_valid_and_reimports_with_the_same_topology(case, tmp_path):
     back = read_step(path)
     assert back.counts == out.counts
     assert [len(f.loops) for f in back.faces] == [len(f.loops) for f in out.faces]
-    assert max(_occ_g0(back).values()) <= 1e-7 * case.diag
+    gap = max(_occ_g0(back).values())
+    print(f"\n{case.name}: STEP valid {check.valid}, {check.counts}, largest edge tolerance "
+          f"{check.max_edge_tolerance:.2e} mm, re-imported: same counts, largest edge gap "
+          f"{gap / case.diag:.2e} of the diagonal")
+    assert gap <= 1e-7 * case.diag
 
 
 # -- reference, errors, derivatives --------------------------------------------------------
@@ -295,6 +308,8 @@ def test_reference_junctions_are_recomputed_and_stable(wing):
     for j in rt.junctions:
         assert after[j.edge] <= 1e-9 * wing.diag
         assert j.fit_error <= 1e-9
+    print("\nreference junction gaps (of the diagonal), OCC's fuse -> re-trimmed: " + ", ".join(
+        f"edge {e}: {before[e] / wing.diag:.1e} -> {after[e] / wing.diag:.1e}" for e in edges))
     assert before[edges[0]] > 1e-7 * wing.diag  # OCC's own intersection curve from the fuse
     # re-trimming the re-trimmed reference changes nothing but round-off
     again, _ = wing.call(rt, rt.reference)
@@ -355,6 +370,8 @@ def test_jacobian_matches_central_differences(wing):
 
     h = 1e-5
     fd = np.stack([(np.asarray(f(b0 + h * e)) - np.asarray(f(b0 - h * e))) / (2 * h) for e in np.eye(4)], 1)
+    print(f"\njacfwd vs central differences: max |J| {np.abs(jac).max():.3e}, max difference "
+          f"{np.abs(jac - fd).max():.1e} ({jac.shape[0]} outputs, {jac.shape[1]} DoFs)")
     assert np.abs(jac).max() > 1e-2
     np.testing.assert_allclose(jac, fd, atol=1e-8)
 
