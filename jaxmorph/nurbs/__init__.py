@@ -16,6 +16,7 @@ from ._knots import KnotVector as KnotVector
 from ._knots import basis_derivatives as basis_derivatives
 from ._knots import basis_functions as basis_functions
 from ._knots import find_span as find_span
+from ._knots import local_basis_derivatives_numpy as local_basis_derivatives_numpy
 from ._knots import local_basis_numpy as local_basis_numpy
 from ._surface import NurbsSurface as NurbsSurface
 
@@ -31,6 +32,7 @@ __all__ = [
     "elevated_knot_vector",
     "find_span",
     "fit_curve",
+    "local_basis_derivatives_numpy",
     "local_basis_numpy",
     "refine_surface",
     "refinement_matrix",

@@ -375,24 +375,18 @@ def basis_derivatives(
     return jnp.einsum("...ki,...in->...kn", local, onehot.astype(local.dtype))
 
 
-def local_basis_numpy(u, knots, degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Static (numpy) counterpart of the basis evaluation, for precomputed rows.
-
-    Returns ``(span, values)``: the span index of every parameter (clamped
-    to the domain; the domain end lies in the last non-empty span) and the
-    ``degree + 1`` non-zero basis functions ``N_{span - p + a}`` there
-    (The NURBS Book A2.2), shapes ``(N,)`` and ``(N, degree + 1)``.
-    """
-    k = np.asarray(knots, dtype=np.float64)
-    p = int(degree)
+def _span_numpy(u: np.ndarray, k: np.ndarray, p: int) -> np.ndarray:
     n = k.size - p - 1
-    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[p], k[n])
     span = np.clip(np.searchsorted(k, u, side="right") - 1, p, n - 1)
     while True:
         empty = k[span] == k[span + 1]
         if not empty.any():
-            break
+            return span
         span = np.where(empty, span - 1, span)
+
+
+def _triangle_numpy(u: np.ndarray, k: np.ndarray, span: np.ndarray, p: int) -> np.ndarray:
+    """The ``p + 1`` non-zero degree-``p`` basis functions at ``span`` (The NURBS Book A2.2)."""
     values = np.zeros((u.size, p + 1))
     values[:, 0] = 1.0
     left = np.zeros((u.size, p + 1))
@@ -406,7 +400,45 @@ def local_basis_numpy(u, knots, degree: int) -> tuple[np.ndarray, np.ndarray]:
             values[:, r] = saved + right[:, r + 1] * temp
             saved = left[:, j - r] * temp
         values[:, j] = saved
-    return span, values
+    return values
+
+
+def local_basis_numpy(u, knots, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Static (numpy) counterpart of the basis evaluation, for precomputed rows.
+
+    Returns ``(span, values)``: the span index of every parameter (clamped
+    to the domain; the domain end lies in the last non-empty span) and the
+    ``degree + 1`` non-zero basis functions ``N_{span - p + a}`` there
+    (The NURBS Book A2.2), shapes ``(N,)`` and ``(N, degree + 1)``.
+    """
+    k = np.asarray(knots, dtype=np.float64)
+    p = int(degree)
+    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[p], k[k.size - p - 1])
+    span = _span_numpy(u, k, p)
+    return span, _triangle_numpy(u, k, span, p)
+
+
+def local_basis_derivatives_numpy(u, knots, degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(span, N, N')``: as `local_basis_numpy`, plus the first derivatives of the same
+    ``degree + 1`` basis functions, from the degree ``p - 1`` ones at the same span
+    (The NURBS Book eq. 2.9)."""
+    k = np.asarray(knots, dtype=np.float64)
+    p = int(degree)
+    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[p], k[k.size - p - 1])
+    span = _span_numpy(u, k, p)
+    values = _triangle_numpy(u, k, span, p)
+    d = np.zeros_like(values)
+    if p == 0:
+        return span, values, d
+    lower = _triangle_numpy(u, k, span, p - 1)  # N_{span-p+1+a, p-1}
+    for a in range(p + 1):
+        if a >= 1:
+            den = k[span + a] - k[span - p + a]
+            d[:, a] += np.where(den > 0, p * lower[:, a - 1] / np.where(den > 0, den, 1.0), 0.0)
+        if a <= p - 1:
+            den = k[span + a + 1] - k[span - p + a + 1]
+            d[:, a] -= np.where(den > 0, p * lower[:, a] / np.where(den > 0, den, 1.0), 0.0)
+    return span, values, d
 
 
 def _check_order(order: int) -> int:

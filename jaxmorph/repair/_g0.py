@@ -46,26 +46,9 @@ from jaxtyping import Array, Float, Int
 from ..brep import BRep
 from ..nurbs import NurbsSurface
 from ..rbf import kernel_function
-from ._setup import FaceRefinement, build_problem, refine_face, sides_of
+from ._setup import FaceRefinement, build_problem, refine_face, select_deformable, sides_of
 
 __all__ = ["G0Repair"]
-
-
-def _select(brep: BRep, deformable) -> tuple[int, ...]:
-    n = len(brep.faces)
-    if deformable is None:
-        return tuple(range(n))
-    if callable(deformable):
-        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
-    if isinstance(deformable, (int, np.integer)):
-        deformable = [deformable]
-    out = set()
-    for i in deformable:
-        i = int(i)
-        if not 0 <= i < n:
-            raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
-        out.add(i)
-    return tuple(sorted(out))
 
 
 def _pad(a: np.ndarray, shape: tuple[int, ...], value=0) -> np.ndarray:
@@ -213,7 +196,7 @@ class G0Repair(eqx.Module):
             raise ValueError(f"tolerance and gap_scale must be positive, got {tolerance}, {gap_scale}")
         if per_cell not in range(1, 9):
             raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
-        chosen = _select(reference, deformable)
+        chosen = select_deformable(reference, deformable)
         shared = set(reference.shared_edges())
         faces = tuple(f for f in chosen if any(
             co.edge in shared and reference.edges[co.edge].curve is not None

@@ -70,11 +70,11 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ..brep import BRep, edge_test_parameters
-from ..nurbs import NurbsSurface, local_basis_numpy
+from ..nurbs import NurbsSurface, local_basis_derivatives_numpy
 from ..rbf import kernel_function
 from . import _g1_nullspace
 from ._basis import apply_rows, curve_rows, spans, surface_rows
-from ._setup import sides_of
+from ._setup import select_deformable, sides_of
 
 __all__ = ["G1Repair", "basis_with_derivatives", "surface_derivative_rows"]
 
@@ -88,60 +88,9 @@ _GAUSS = {k: 0.5 * (np.polynomial.legendre.leggauss(k)[0] + 1.0) for k in range(
 # -- static helpers (numpy) --------------------------------------------------------------
 
 
-def _select(brep: BRep, deformable) -> tuple[int, ...]:
-    n = len(brep.faces)
-    if deformable is None:
-        return tuple(range(n))
-    if callable(deformable):
-        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
-    if isinstance(deformable, (int, np.integer)):
-        deformable = [deformable]
-    out = set()
-    for i in deformable:
-        i = int(i)
-        if not 0 <= i < n:
-            raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
-        out.add(i)
-    return tuple(sorted(out))
-
-
-def _triangle(u: np.ndarray, k: np.ndarray, span: np.ndarray, q: int) -> np.ndarray:
-    """The ``q + 1`` non-zero degree-``q`` basis functions at ``span`` (The NURBS Book A2.2)."""
-    values = np.zeros((u.size, q + 1))
-    values[:, 0] = 1.0
-    left = np.zeros((u.size, q + 1))
-    right = np.zeros((u.size, q + 1))
-    for j in range(1, q + 1):
-        left[:, j] = u - k[span + 1 - j]
-        right[:, j] = k[span + j] - u
-        saved = np.zeros(u.size)
-        for r in range(j):
-            temp = values[:, r] / (right[:, r + 1] + left[:, j - r])
-            values[:, r] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
-        values[:, j] = saved
-    return values
-
-
 def basis_with_derivatives(u, knots, degree: int):
-    """``(span, N, N')``: the ``degree + 1`` non-zero B-spline basis functions and their first
-    derivatives at ``u`` (spans as `local_basis_numpy`; numpy)."""
-    k = np.asarray(knots, dtype=np.float64)
-    p = int(degree)
-    span, values = local_basis_numpy(u, k, p)
-    d = np.zeros_like(values)
-    if p == 0:
-        return span, values, d
-    u = np.clip(np.asarray(u, dtype=np.float64).ravel(), k[p], k[k.size - p - 1])
-    lower = _triangle(u, k, span, p - 1)  # N_{span-p+1+a, p-1}
-    for a in range(p + 1):
-        if a >= 1:
-            den = k[span + a] - k[span - p + a]
-            d[:, a] += np.where(den > 0, p * lower[:, a - 1] / np.where(den > 0, den, 1.0), 0.0)
-        if a <= p - 1:
-            den = k[span + a + 1] - k[span - p + a + 1]
-            d[:, a] -= np.where(den > 0, p * lower[:, a] / np.where(den > 0, den, 1.0), 0.0)
-    return span, values, d
+    """``(span, N, N')``: the non-zero basis functions and their first derivatives (numpy)."""
+    return local_basis_derivatives_numpy(u, knots, degree)
 
 
 def surface_derivative_rows(surface: NurbsSurface, u, v):
@@ -372,7 +321,7 @@ class G1Repair(eqx.Module):
         for name, value in (("per_cell", per_cell), ("g0_per_cell", g0_per_cell)):
             if value not in range(1, 9):
                 raise ValueError(f"{name} must be 1 to 8, got {value}")
-        chosen = set(_select(reference, deformable))
+        chosen = set(select_deformable(reference, deformable))
         self.scale = max(float(reference.diagonal()), 1e-300)
         surfaces = [f.surface for f in reference.faces]
 

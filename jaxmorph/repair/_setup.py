@@ -21,7 +21,8 @@ from ..brep import BRep, edge_test_parameters
 from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
 from ._basis import apply_rows, curve_rows, spans, surface_rows
 
-__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "refine_face", "sides_of"]
+__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "refine_face", "select_deformable",
+           "sides_of"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,24 @@ class FaceProblem:
 
 
 _GAUSS = {k: 0.5 * (np.polynomial.legendre.leggauss(k)[0] + 1.0) for k in range(1, 9)}
+
+
+def select_deformable(brep: BRep, deformable) -> tuple[int, ...]:
+    """Face numbers from ``deformable``: None (all), an int, ints, or a predicate ``f(index, face)``."""
+    n = len(brep.faces)
+    if deformable is None:
+        return tuple(range(n))
+    if callable(deformable):
+        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
+    if isinstance(deformable, (int, np.integer)):
+        deformable = [deformable]
+    out = set()
+    for i in deformable:
+        i = int(i)
+        if not 0 <= i < n:
+            raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
+        out.add(i)
+    return tuple(sorted(out))
 
 
 def _cell_parameters(surface: NurbsSurface, pcurve, lo: float, hi: float, per_cell: int,
