@@ -51,11 +51,12 @@ import contextlib
 import dataclasses
 import io as _stdio
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
+
+from ._files import atomic_output, same_file
 
 __all__ = ["Mesh", "read_mesh", "write_mesh"]
 
@@ -284,43 +285,19 @@ def write_mesh(
         raise TypeError(f"mesh must be a jaxmorph.io.Mesh, got {type(mesh).__name__}")
     path = _as_path(path, "path")
     fmt = _format(path, file_format)
-    if not overwrite_input and mesh.source and _same_file(path, mesh.source):
+    if not overwrite_input and mesh.source and same_file(path, mesh.source):
         raise ValueError(f"{path}: this is the file the mesh was read from; pass overwrite_input=True")
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such folder (writing {path.name})")
     if check is not None:
         check(mesh)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
-    os.close(fd)
-    try:
+    with atomic_output(path, suffix=path.suffix or ".tmp") as tmp:
         if fmt == "su2":
             _write_su2(mesh, tmp)
         else:
             _write_meshio(mesh, tmp, fmt)
-        os.chmod(tmp, _target_mode(path))
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
     return path
-
-
-def _same_file(a: Path, b) -> bool:
-    try:
-        return os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
-def _target_mode(path: Path) -> int:
-    try:
-        return path.stat().st_mode & 0o777
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
 
 
 def _su2_block(f, cells: Mapping[str, np.ndarray], where: str) -> None:

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -90,6 +89,7 @@ from OCP.XCAFDoc import XCAFDoc_ColorSurf, XCAFDoc_DocumentTool
 
 from ..brep import BRep
 from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step
+from ._files import atomic_output, same_file
 
 __all__ = ["LENGTH_UNITS", "read_iges", "read_step", "write_step"]
 
@@ -464,23 +464,6 @@ def _transfer_fails(reader, limit: int = 5) -> str:
     return "; ".join(found[:limit])
 
 
-def _same_file(a: Path, b: str) -> bool:
-    try:
-        return a.exists() and Path(b).exists() and os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
-def _target_mode(path: Path) -> int:
-    """Permissions for a new output: those of the file it replaces, else 0o666 less the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
-
-
 def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     """Write a `BRep` to a STEP file, geometry taken from its current arrays.
 
@@ -506,7 +489,7 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
     except TypeError as exc:
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}") from exc
     unit = _check_unit(brep.unit, "brep.unit")
-    if not overwrite_input and brep.name and _same_file(path, brep.name):
+    if not overwrite_input and brep.name and same_file(path, brep.name):
         raise ValueError(
             f"{path}: this is the file the model was read from; pass overwrite_input=True to replace it"
         )
@@ -518,20 +501,11 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
         prepare_for_step(shape)
     labels = [(occ, f.name, f.colour) for occ, f in zip(faces, brep.faces) if f.name or f.colour is not None]
 
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with _quiet():
-            if labels:
-                _write_labelled_shape(shape, labels, tmp, unit, path)
-            else:
-                _write_shape(shape, tmp, unit, path)
-        os.chmod(tmp, _target_mode(path))
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, _quiet():
+        if labels:
+            _write_labelled_shape(shape, labels, tmp, unit, path)
+        else:
+            _write_shape(shape, tmp, unit, path)
     return path
 
 
