@@ -330,6 +330,15 @@ def test_error_when_the_morphed_face_no_longer_reaches_the_fixed_one(wing):
         jax.block_until_ready(wing.call(wing.retrim, shifted))
 
 
+def test_error_when_the_deformable_faces_do_not_meet_at_a_junction_vertex(wing):
+    strip = min(wing.retrim.junctions, key=lambda j: len(j.knots)).face_a  # the trailing-edge strip
+    opened = eqx.tree_at(lambda b: b.faces[strip].surface.control_points, wing.reference,
+                         wing.reference.faces[strip].surface.control_points + jnp.array([0.0, 0.0, 1e-3]))
+    with pytest.raises(Exception, match=r"vertex \d: the junction edges \[\d, \d\] end apart from each "
+                                        r"other: the deformable faces do not meet along edge \d"):
+        jax.block_until_ready(wing.call(wing.retrim, opened))
+
+
 def test_construction_errors(wing):
     with pytest.raises(ValueError, match="face 99 out of range"):
         jm.Retrim(wing.brep, [99])

@@ -695,7 +695,15 @@ def _assemble(junctions, neighbours, vertex_ends, brep: BRep, solutions) -> BRep
             nb = neighbours[end.neighbour]
             o, d = nb.origin[end.line], nb.direction[end.line]
             taus.append(jnp.dot(y[i, :2] - o, d) / jnp.dot(d, d))
-        vertex_pos[v] = sum(pts) / len(pts)
+        mean = sum(pts) / len(pts)
+        spread = jnp.max(jnp.stack([jnp.linalg.norm(p - mean) for p in pts]))
+        limit = junctions[ends[0].junction].fit_limits[0]
+        edges = sorted({junctions[end.junction].edge for end in ends})
+        neighbour = neighbours[ends[0].neighbour].edge
+        vertex_pos[v] = eqx.error_if(
+            mean, ~(spread <= limit),
+            f"Retrim: vertex {v}: the junction edges {edges} end apart from each other: the deformable "
+            f"faces do not meet along edge {neighbour} (close that gap first, e.g. with G0Repair)")
         tau[v] = sum(taus) / len(taus)
     vertices = brep.vertices
     if vertex_pos:
