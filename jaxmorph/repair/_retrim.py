@@ -40,8 +40,10 @@ every knot span of the new curves, and the two ends):
   and the two p-curves, all three on the same parameter (OCC's same
   parameter property) and the edge's original range.  Knots are chosen
   once, on the reference: at the parameters where the junction crosses
-  knot lines of either surface, then halving spans until the fit of the
-  reference junction is within ``tolerance`` (a fraction of the
+  knot lines of either surface (with the multiplicity that matches the
+  surface's continuity there: lofts carry pairs of knots ~1e-6 apart,
+  where a morphed surface bends sharply), then halving spans until the
+  fit of the reference junction is within ``tolerance`` (a fraction of the
   bounding-box diagonal) of the exact intersection between the samples.
   Shapes are static: a morph never retraces.
 * vertices where junction edges meet: the mean of the edge ends (which
@@ -66,6 +68,21 @@ p-curves along the junction change.  Supported: every junction vertex is
 met by exactly one non-junction edge, between deformable faces, with
 straight p-curves; other configurations raise ``NotImplementedError`` at
 construction, naming the vertex.
+
+Failures at call time (``eqx.error_if``, each naming the edge or vertex):
+the morphed face no longer reaches the fixed one (Newton did not converge,
+or the solution left the deformable surface's domain); the solution left
+the fixed surface's domain; a fitted curve misses its points by more than
+``max_fit_error`` (the morphed junction is too wavy for the knots chosen
+on the reference, or the intersection jumped); the junction edges meeting
+at a vertex end apart (the deformable faces do not meet along the
+neighbouring edge); a neighbouring edge vanished.
+
+Order with continuity repair: the deformable faces must meet each other
+(G0) before re-trimming, and the junction edges are re-trimming's, not a
+G0 repair's: a repair that sews the deformable faces to their *morphed*
+junction curves, or to the junction after re-trimming at the reference
+p-curves, moves the faces off the new junction.
 """
 
 from __future__ import annotations
@@ -252,7 +269,7 @@ def _in_domain(x: Array, domain) -> Array:
 
 
 class _EdgeSetup:
-    """Construction-time (numpy) intersection of one reference junction edge at any parameters."""
+    """Construction-time intersection of one reference junction edge at any parameters (numpy results)."""
 
     def __init__(self, brep: BRep, edge: int, ref_a: CoedgeRef, ref_b: CoedgeRef, end_lines,
                  newton_steps: int, dense: int = 2049):
