@@ -10,12 +10,13 @@ Plain helper module (not a test file), used by ``tests/test_grid*.py``,
 * :func:`gmsh_surface_mesh` -- a triangular surface mesh of a STEP file made
   with gmsh (PyPI ``gmsh``), with the gmsh entity each node lies on.
 * :func:`rotated_wing` -- a morph whose trimming changes, built by hand
-  while re-trimming (issue 6) is not available: the wing is turned about
-  the body's axis, and the body's p-curves at the junction are recomputed
-  by OCC point inversion of the turned junction edges and fitted with the
-  same knots.  The body of revolution is symmetric about that axis, so the
-  turned wing meets it along the turned junction curve: the result is an
-  exact re-trimming (up to the p-curve fit).
+  with an exact answer (independent of ``jaxmorph.Retrim``): the wing is
+  turned about the body's axis, and the body's p-curves at the junction are
+  recomputed by OCC point inversion of the turned junction edges and fitted
+  with the same knots.  The body of revolution is symmetric about that
+  axis, so the turned wing meets it along the turned junction curve: the
+  result is an exact re-trimming (up to the p-curve fit), and the wing's
+  grid nodes must simply turn with the wing.
 """
 
 from __future__ import annotations
@@ -91,6 +92,8 @@ def gmsh_surface_mesh(step_path, size: float) -> SurfaceMesh:
         for name in ("Mesh.MeshSizeExtendFromBoundary", "Mesh.MeshSizeFromPoints",
                      "Mesh.MeshSizeFromCurvature"):
             gmsh.option.setNumber(name, 0)
+        # Delaunay: the default frontal algorithm took 100 s instead of 1 s at some sizes
+        gmsh.option.setNumber("Mesh.Algorithm", 5)
         gmsh.option.setNumber("Mesh.MeshSizeMax", size)
         gmsh.option.setNumber("Mesh.MeshSizeMin", size)
         gmsh.model.mesh.generate(2)

@@ -62,6 +62,7 @@ def _triangulated_sphere():
     return p, ConvexHull(p).simplices
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning:meshio")
 def test_meshio_formats_round_trip(tmp_path):
     pts, tri = _triangulated_sphere()
     extra = np.concatenate([pts, [[5.0, 5.0, 5.0]]])  # an unused point is dropped

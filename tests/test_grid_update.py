@@ -2,10 +2,11 @@
 
 References: the surfaces evaluated at the stored parameters (identity),
 central finite differences (``jax.jacfwd``), OpenCASCADE's projection of the
-updated nodes onto the morphed faces, and an exact re-trimmed morph built
-by hand (`grid_cases.rotated_wing`: the wing turned about the body's axis,
+updated nodes onto the morphed faces, an exact re-trimmed morph built by
+hand (`grid_cases.rotated_wing`: the wing turned about the body's axis,
 which moves the junction along the body of revolution) whose wing nodes
-must simply turn with it.
+must simply turn with it, and a wing morphed at its root and re-trimmed on
+the fixed body by `jaxmorph.Retrim`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
 from OCP.gp import gp_Pnt
 
 import jaxmorph as jm
-from jaxmorph.grid import project_surface_grid
+from jaxmorph.grid import ProjectedGrid, project_surface_grid
 from jaxmorph.grid._trim import edge_proximity, face_polygon, inside
 from jaxmorph.io import surface_to_occ
 
@@ -148,6 +149,82 @@ def test_retrimmed_face_is_adapted(case, grid, rotated):
     assert cos.min() > 0.9
 
 
+# -- a real re-trimming: jaxmorph.Retrim (issue 6) ---------------------------------------------
+
+WING = (1, 2, 3)  # skin, trailing-edge strip, tip cap; the body (face 0) keeps its surface
+ROOT_HANDLES = np.array([[0.0, 0.35, 0.0], [1.0, 0.35, 0.0], [0.5, 0.0, 0.0], [0.25, 1.0, 0.03],
+                         [0.95, 1.0, 0.03]])
+
+
+@pytest.fixture(scope="module")
+def retrimmed(case):
+    """The wing morphed around its root, the junction re-trimmed on the fixed body."""
+    brep, mesh = case
+    retrim = jm.Retrim(brep, [0])
+    reference = retrim.reference  # the model with its junction curves in Retrim's form
+    grid = project_surface_grid(reference, mesh.nodes)
+    morph = jm.MultiStepMorph([jm.MorphStep(ROOT_HANDLES, "wendland_c2", 1.8)])
+    d = np.random.default_rng(0).uniform(-1.0, 1.0, ROOT_HANDLES.shape) * 0.05
+
+    def morphed(s):
+        m = jm.morph_brep(reference, morph, [s * jnp.asarray(d)], deformable=WING)
+        return retrim(m)
+
+    out = jax.jit(morphed)(jnp.asarray(1.0))
+    return retrim, grid, morphed, out
+
+
+def test_retrim_morph_moves_the_grid_into_the_new_domains(case, retrimmed):
+    """Acceptance (3-D): inside the new domains, on the morphed B-Rep within 1e-9, no flips."""
+    brep, mesh = case
+    _, grid, _, out = retrimmed
+    diag = float(out.diagonal())
+    assert grid.changed_faces(out) == (0, 1, 2)  # the body's hole, the skin's and strip's roots
+    uv = np.asarray(grid.parameters(out))
+    x = np.asarray(grid.update(out))
+    assert np.linalg.norm(x - mesh.nodes, axis=1).max() > 0.01
+    for f in range(len(out.faces)):
+        sel = grid.pair_face == f
+        ok = inside(face_polygon(out.faces[f]), uv[sel])
+        # a node outside the new polygon can only be a boundary node, put on the new p-curve
+        assert np.all(ok | (grid.pair_coedge[sel] >= 0)), f
+    boundary_nodes = np.unique(grid.pair_node[grid.pair_coedge >= 0])
+    hits = edge_proximity(out, x[boundary_nodes], 1e-8 * diag)
+    assert set(hits.node) == set(range(boundary_nodes.size))
+    single = np.flatnonzero(grid.n_faces == 1)
+    d = _occ_distance(out, grid.face[single], x[single])
+    print(f"\nRetrim morph: interior nodes to the morphed faces (OCC) max {d.max() / diag:.1e}", end="")
+    assert d.max() <= 1e-9 * diag
+    again = project_surface_grid(out, x)  # every node within 1e-9 (interior) / the joint tolerance
+    print(f"; all nodes to the morphed B-Rep max {again.residual.max():.1e} of the diagonal", end="")
+    assert again.residual.max() <= 1e-9
+    tri = mesh.triangles
+
+    def normals(p):
+        n = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    cos = np.sum(normals(mesh.nodes) * normals(x), axis=1)
+    print(f"; smallest normal cosine {cos.min():.4f}")
+    assert cos.min() > 0.9
+
+
+@pytest.mark.slow
+def test_jacfwd_through_retrim_matches_finite_differences(retrimmed):
+    _, grid, morphed, _ = retrimmed
+
+    def f(s):
+        return grid.update(morphed(s))
+
+    s = jnp.asarray(1.0)
+    jac = np.asarray(jax.jit(jax.jacfwd(f))(s))
+    fj = jax.jit(f)
+    h = 1e-5
+    fd = (np.asarray(fj(s + h)) - np.asarray(fj(s - h))) / (2 * h)
+    assert np.abs(fd).max() > 1e-2
+    np.testing.assert_allclose(jac, fd, atol=2e-9)
+
+
 def test_adaptation_is_identity_when_trimming_is_unchanged(case, grid):
     brep, _ = case
     exact = np.asarray(grid.update(brep))
@@ -197,6 +274,17 @@ def test_jacfwd_through_the_adaptation(case, grid, rotated):
     fd = (np.asarray(f(s + h)) - np.asarray(f(s - h))) / (2 * h)
     assert np.abs(jac).max() > 1e-3
     np.testing.assert_allclose(jac, fd, atol=1e-7)
+
+
+def test_first_use_under_jit(case, grid, rotated):
+    """The reference-only set-up may first run while the caller's function is traced."""
+    brep, _ = case
+    morphed, _, _ = rotated
+    fresh = ProjectedGrid(brep, grid.nodes, **{k: getattr(grid, k) for k in (
+        "pair_node", "pair_face", "pair_u", "pair_v", "pair_distance", "pair_coedge", "pair_t",
+        "pair_edge_distance", "residual", "outside", "tolerance", "joint_tolerance")})
+    x = jax.jit(lambda m: fresh.update(m, adapt=(0,)))(morphed)
+    np.testing.assert_allclose(np.asarray(x), np.asarray(grid.update(morphed)), rtol=0, atol=1e-14)
 
 
 def test_update_checks_the_structure(case, grid):

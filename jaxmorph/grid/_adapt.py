@@ -34,26 +34,40 @@ numpy and scipy; what depends on the morphed model is JAX.
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
+from jax.scipy.linalg import lu_solve
+from scipy.linalg import LinAlgWarning, lu_factor
 from scipy.sparse import coo_matrix, identity
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from ..brep import Face
 from ..nurbs import NurbsCurve
-from ..rbf import RBFInterpolator, kernel_function
+from ..rbf import kernel_function, kernel_matrix, polynomial_matrix
 from ._rows import apply_rows, curve_points_numpy, curve_rows
 from ._trim import curve_samples
 
 __all__ = ["FacePlan", "face_plan", "adapt_face", "wendland_matrix"]
 
+#: Largest (pairs x training points) TPS kernel matrix of a face kept from the set-up (float64
+#: entries; 2**24 = 128 MB): the kernel (its logarithms) is then not recomputed at every update.
+TPS_ROWS_BUDGET = 1 << 24
+
 
 def _phi(r: np.ndarray, sigma: float) -> np.ndarray:
-    """The Wendland-C0 kernel of `jaxmorph.rbf` (numpy values for the static set-up)."""
-    return np.asarray(kernel_function("wendland_c0")(jnp.asarray(r) ** 2, sigma))
+    """The Wendland-C0 kernel of `jaxmorph.rbf` (numpy values for the static set-up).
+
+    Evaluated at once even when the set-up runs while a caller's function is
+    being traced (the first `ProjectedGrid.update` inside ``jax.jit``).
+    """
+    with jax.ensure_compile_time_eval():
+        return np.asarray(kernel_function("wendland_c0")(jnp.asarray(r) ** 2, sigma))
 
 
 class Sparse(NamedTuple):
@@ -128,6 +142,10 @@ class FacePlan(NamedTuple):
     boundary_coedge: np.ndarray  # their coedge
     boundary_t: np.ndarray  # their reference parameter on it
     spread: Sparse  # boundary corrections -> other pairs (local indices)
+    tps_rows: np.ndarray | None  # (M, K) TPS kernel at the pairs (None: computed at each update)
+    tps_lu: tuple[np.ndarray, np.ndarray]  # LU factors of the TPS saddle-point matrix
+    tps_shift: np.ndarray  # (2,) and scale of the affine part (as RBFInterpolator's)
+    tps_scale: float
 
 
 def _arclength(uv: np.ndarray) -> np.ndarray:
@@ -171,8 +189,27 @@ def face_plan(face: Face, uv: np.ndarray, coedge_of_pair: np.ndarray, t_of_pair:
         if h > 0:
             local = wendland_matrix(uv[boundary], uv[others], support * h)
             spread = Sparse(others[local.rows], local.cols, local.vals)
+    # the TPS interpolation matrix depends on the reference only: factorised once
+    shift = 0.5 * (tuv.max(0) + tuv.min(0))
+    scale = max(0.5 * float(np.max(tuv.max(0) - tuv.min(0))), 1e-300)
+    with jax.ensure_compile_time_eval():
+        a = np.asarray(kernel_matrix(jnp.asarray(tuv), jnp.asarray(tuv), "thin_plate_spline", 1.0))
+        p = np.asarray(polynomial_matrix(jnp.asarray(tuv), 1, jnp.asarray(shift), jnp.asarray(scale)))
+        rows = None
+        if uv.shape[0] * tuv.shape[0] <= TPS_ROWS_BUDGET:
+            rows = np.asarray(kernel_matrix(jnp.asarray(uv), jnp.asarray(tuv), "thin_plate_spline", 1.0))
+    k = tuv.shape[0]
+    system = np.block([[a, p], [p.T, np.zeros((3, 3))]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LinAlgWarning)
+        try:
+            lu, piv = lu_factor(system)
+        except (LinAlgWarning, np.linalg.LinAlgError, ValueError) as exc:
+            raise ValueError(f"face {face.name or ''}: the p-curve training points give a singular "
+                             f"thin-plate-spline system ({k} points): {exc}") from None
     return FacePlan(tuple(coedge_keys), tc, tt, ts, tuv, tuple(dense), uv, boundary,
-                    coedge_of_pair[boundary], t_of_pair[boundary], spread)
+                    coedge_of_pair[boundary], t_of_pair[boundary], spread, rows,
+                    (lu, piv.astype(np.int32)), shift, scale)
 
 
 def _affine(t: np.ndarray, old: tuple[float, float], new: tuple[float, float]) -> np.ndarray:
@@ -221,10 +258,22 @@ def adapt_face(plan: FacePlan, reference: Face, morphed: Face, correspondence: s
             moves.append(_by_arclength(new, _affine(plan.dense_t[k], old.domain, new.domain),
                                        plan.train_s[sel])
                          - _by_arclength(old, plan.dense_t[k], plan.train_s[sel]))
-    order = np.concatenate([np.flatnonzero(plan.train_coedge == k) for k in range(len(plan.coedges))
-                            if np.any(plan.train_coedge == k)])
-    tps = RBFInterpolator(plan.train_uv[order], jnp.concatenate(moves, axis=0), kernel="thin_plate_spline")
-    uv = jnp.asarray(plan.uv) + tps(jnp.asarray(plan.uv))
+    # (training points are grouped by coedge, in order: `moves` follows them)
+    moves = jnp.concatenate(moves, axis=0)
+    rhs = jnp.concatenate([moves, jnp.zeros((3, 2))], axis=0)
+    solution = lu_solve((jnp.asarray(plan.tps_lu[0]), jnp.asarray(plan.tps_lu[1])), rhs)
+    weights, affine = solution[:-3], solution[-3:]
+    uv = jnp.asarray(plan.uv)
+    poly = polynomial_matrix(uv, 1, jnp.asarray(plan.tps_shift), jnp.asarray(plan.tps_scale)) @ affine
+    if plan.tps_rows is not None:
+        uv = uv + jnp.asarray(plan.tps_rows) @ weights + poly
+    else:  # large faces: the kernel at the pairs in chunks, at every update
+        centers = jnp.asarray(plan.train_uv)
+        m, chunk = uv.shape[0], 8192
+        pad = (-m) % chunk
+        blocks = jnp.concatenate([uv, jnp.broadcast_to(uv[:1], (pad, 2))]).reshape(-1, chunk, 2)
+        sums = lax.map(lambda b: kernel_matrix(b, centers, "thin_plate_spline", 1.0) @ weights, blocks)
+        uv = uv + sums.reshape(-1, 2)[:m] + poly
     if plan.boundary.size:
         snapped = []
         for k, (old, new) in enumerate(zip(ref_curves, new_curves)):

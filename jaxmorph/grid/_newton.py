@@ -16,12 +16,15 @@ few such points that matter are finished by Newton's method (exact Hessian
 where positive definite: ``newton=True``).  A step that does not decrease
 the distance is halved (backtracking).  A point is done when the next step
 would move its foot by less than 1e-14 of its coordinates' size, or when
-the residual is normal to the surface within ``angle``.  Bounds are handled by an *active set*: a
-parameter that sits on a bound with the gradient pushing it outwards is
-frozen and the step is solved for the other one alone, so a foot on the
-domain boundary is the exact constrained minimiser (plain clipping of a
-coupled 2-D step would leave it off the true foot).  Steps are capped at a
-quarter of the domain.
+the residual is normal to the surface within ``angle``; a last step below
+1e-8 of the size (after which the error is of order 1e-16) is taken without
+evaluating the surface again, the residual coming from the linear model.
+
+Bounds are handled by an *active set*: a parameter that sits on a bound
+with the gradient pushing it outwards is frozen and the step is solved for
+the other one alone, so a foot on the domain boundary is the exact
+constrained minimiser (plain clipping of a coupled 2-D step would leave it
+off the true foot).  Steps are capped at a quarter of the domain.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from ..nurbs import NurbsSurface
 __all__ = ["invert_points"]
 
 _CHUNK = 1 << 14
-_BLOCK = 6  # iterations between refills
+_BLOCK = 4  # iterations between refills
 
 
 def _dot(a, b):
@@ -110,9 +113,20 @@ def _iterate(surface: NurbsSurface, x, state, iterations: int, angle, newton: bo
         dv = jnp.where(accept, ndv, dv)
         alpha = jnp.where(accept, 1.0, jnp.where(done, alpha, 0.5 * alpha))
         close = accept & ((move <= eps) | (tangential <= angle * angle * d2t))
+        # a last step this small (quadratic convergence: its own error is ~1e-16 of the size) is
+        # taken without evaluating the surface again; the residual from the linear model
+        last = accept & ~close & (move <= 1e-8 * size)
+        if newton:
+            last = jnp.zeros_like(last)
+        ul = jnp.clip(ut + ndu, u0, u1)
+        vl = jnp.clip(vt + ndv, v0, v1)
+        rl = r + su * (ul - ut)[:, None] + sv * (vl - vt)[:, None]
+        u = jnp.where(last, ul, u)
+        v = jnp.where(last, vl, v)
+        close = close | last
         exact = exact | close
         done = done | close | stalled | (alpha < 1e-3)
-        d2 = jnp.where(accept, d2t, d2)
+        d2 = jnp.where(last, _dot(rl, rl), jnp.where(accept, d2t, d2))
         return it + 1, u, v, d2, du, dv, alpha, done, exact
 
     def cond(state):

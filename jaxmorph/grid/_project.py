@@ -13,8 +13,9 @@ Steps (numpy/scipy set-up around one JAX kernel):
    trimmed face is that close to a sample), so no face that could hold the
    foot is missed.
 3. Batched Gauss-Newton with an active set on every (node, face)
-   candidate (`_newton`), from the nearest sample of the face; a foot that
-   is not on the surface is tried again from the next nearest samples.
+   candidate (`_newton`), from the nearest sample of the face; a foot on the
+   domain boundary that is not on the surface is tried again from other
+   near samples.
 4. The foot must lie in the face's trimmed domain: inside the p-curve
    polygon (even-odd), or the node within ``band`` of one of the face's
    edges (nodes on edges and at corners).
@@ -118,6 +119,27 @@ def _restart(surface, x, reach, uu, vv, pts, sel, u, v, d, ok, max_iterations, k
         t = sel[rows[i]]
         if d2[i] < d[t]:
             u[t], v[t], d[t], ok[t] = u2[i], v2[i], d2[i], ok2[i]
+
+
+def _finish_with_newton(brep, nodes, pair_node, pair_face, pair_u, pair_v, pair_d, ok, band,
+                        max_iterations):
+    """Newton for the feet that matter where Gauss-Newton is slow or its stopping rule loose.
+
+    Gauss-Newton converges slowly far from a curved face, and it stops when
+    the residual is normal to the surface within 1e-8 (a foot error of about
+    1e-8 of the distance).  Feet off the surface by more than ``band`` that
+    are within ``band`` of their node's nearest candidate (its possible
+    faces) are finished by Newton's method; on a grid made from the model
+    there are few or none, and the Newton kernel is then never compiled.
+    """
+    nearest = np.full(nodes.shape[0], np.inf)
+    np.minimum.at(nearest, pair_node, pair_d)
+    slow = (~ok | (pair_d > band)) & (pair_d <= nearest[pair_node] + band)
+    for f in np.unique(pair_face[slow]):
+        sel = np.flatnonzero(slow & (pair_face == f))
+        u, v, d, _ = invert_points(brep.faces[f].surface, nodes[pair_node[sel]], pair_u[sel], pair_v[sel],
+                                   max_iterations, angle=1e-14, newton=True)
+        pair_u[sel], pair_v[sel], pair_d[sel] = u, v, d
 
 
 def _box_distance(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -262,7 +284,7 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
     d0, _ = cKDTree(np.concatenate(valid)).query(nodes)
 
     # 2-3. candidates and Newton, face by face
-    pair_node, pair_face, pair_u, pair_v, pair_d = [], [], [], [], []
+    pair_node, pair_face, pair_u, pair_v, pair_d, pair_ok = [], [], [], [], [], []
     for f, (uu, vv, pts, diam) in enumerate(samples):
         reach = d0 + band + diam
         cand = np.flatnonzero(_box_distance(nodes, pts.min(0), pts.max(0)) <= reach)
@@ -276,18 +298,14 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
         surface = brep.faces[f].surface
         u, v, d, ok = invert_points(surface, nodes[cand], uu[idx], vv[idx], max_iterations,
                                     progress=lambda k, f=f: bar(0, f"face {f}"))
-        # feet off the surface may be local minima (e.g. the wrong side of a thin trailing
-        # edge): try again from the next nearest samples and keep the best
-        again = np.flatnonzero(d > band)
+        # feet off the surface on the domain's boundary may be local minima (e.g. the wrong
+        # side of a thin trailing edge): try again from other near samples and keep the best
+        (u0, u1), (v0, v1) = surface.domain
+        again = np.flatnonzero((d > band) & ((u <= u0) | (u >= u1) | (v <= v0) | (v >= v1)))
         if again.size:
             _restart(surface, nodes[cand[again]], reach[cand[again]], uu, vv, pts, again, u, v, d, ok,
                      max_iterations)
-        # Gauss-Newton is slow, and its stopping rule (residual normal within 1e-8) loose, far
-        # from a face: the feet that matter there (a node's best candidates) are finished by Newton
-        slow = np.flatnonzero((~ok | (d > band)) & (d <= d0[cand] + band))
-        if slow.size:
-            u[slow], v[slow], d[slow], _ = invert_points(surface, nodes[cand[slow]], u[slow], v[slow],
-                                                         max_iterations, angle=1e-14, newton=True)
+        pair_ok.append(ok)
         pair_node.append(cand)
         pair_face.append(np.full(cand.size, f))
         pair_u.append(u)
@@ -299,6 +317,8 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
     pair_u = np.concatenate(pair_u)
     pair_v = np.concatenate(pair_v)
     pair_d = np.concatenate(pair_d)
+    _finish_with_newton(brep, nodes, pair_node, pair_face, pair_u, pair_v, pair_d,
+                        np.concatenate(pair_ok), band, max_iterations)
 
     # 4. trimmed domains: polygon test, or the node on one of the face's edges
     in_poly = np.zeros(pair_node.size, bool)
