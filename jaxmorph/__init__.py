@@ -16,6 +16,8 @@ from .brep import continuity as continuity  # noqa: E402
 from .design import Cylindrical as Cylindrical  # noqa: E402
 from .design import DesignSpace as DesignSpace  # noqa: E402
 from .design import Dof as Dof  # noqa: E402
+from .grid import ProjectedGrid as ProjectedGrid  # noqa: E402
+from .grid import project_surface_grid as project_surface_grid  # noqa: E402
 from .morph import MorphStep as MorphStep  # noqa: E402
 from .morph import MultiStepMorph as MultiStepMorph  # noqa: E402
 from .morph import morph_brep as morph_brep  # noqa: E402
@@ -41,15 +43,18 @@ __all__ = [
     "MultiStepMorph",
     "NurbsCurve",
     "NurbsSurface",
+    "ProjectedGrid",
     "RBFInterpolator",
     "Retrim",
     "VolumeDeformer",
     "__version__",
     "continuity",
     "morph_brep",
+    "project_surface_grid",
     "read_iges",
     "read_mesh",
     "read_step",
+    "read_surface_grid",
     "write_mesh",
     "write_step",
 ]
@@ -57,7 +62,7 @@ __all__ = [
 # STEP/IGES exchange needs OpenCASCADE (OCP), slow to import and allowed only
 # in jaxmorph.io (as is meshio, for read_mesh / write_mesh): these names
 # import it on first use.
-_LAZY_IO = ("read_iges", "read_step", "write_step", "read_mesh", "write_mesh")
+_LAZY_IO = ("read_iges", "read_step", "write_step", "read_mesh", "write_mesh", "read_surface_grid")
 
 
 def __getattr__(name: str):
