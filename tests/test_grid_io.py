@@ -49,7 +49,7 @@ def test_su2_errors(tmp_path):
         read_surface_grid(tmp_path / "missing.su2")
     bad = tmp_path / "bad.su2"
     bad.write_text("NDIME= 2\nNELEM= 0\n")
-    with pytest.raises(ValueError, match="no NPOIN"):
+    with pytest.raises(ValueError, match="bad.su2: not a readable su2 mesh"):
         read_surface_grid(bad)
 
 

@@ -121,6 +121,10 @@ def test_argument_errors(rae, tmp_path):
         write_mesh(rae, tmp_path / "x.cgns")
     with pytest.raises(FileNotFoundError):
         read_mesh(tmp_path / "missing.su2")
+    truncated = tmp_path / "truncated.su2"
+    truncated.write_text("NDIME= 2\nNELEM= 3\n5 0 1 2 0\n")
+    with pytest.raises(ValueError, match="truncated.su2: not a readable su2 mesh"):
+        read_mesh(truncated)
     with pytest.raises(FileNotFoundError, match="no such folder"):
         write_mesh(rae, tmp_path / "nope" / "x.su2")
     with pytest.raises(ValueError, match="points must have shape"):

@@ -184,8 +184,11 @@ def read_mesh(path, file_format: str | None = None) -> Mesh:
     fmt = _format(path, file_format)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    with _quiet_meshio():
-        raw = meshio.read(path, file_format=fmt)
+    try:
+        with _quiet_meshio():
+            raw = meshio.read(path, file_format=fmt)
+    except Exception as exc:  # meshio raises anything from StopIteration to KeyError on bad files
+        raise ValueError(f"{path}: not a readable {fmt} mesh ({type(exc).__name__}: {exc})") from exc
     points = np.asarray(raw.points, dtype=np.float64)
     dims = {_TOPOLOGICAL_DIM.get(b.type, 3) for b in raw.cells}
     top = max(dims) if dims else 0

@@ -27,10 +27,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._mesh import read_mesh
+
 __all__ = ["SurfaceGrid", "read_plot3d", "read_su2_markers", "read_surface_grid", "write_surface_grid"]
 
-# VTK element types used by SU2
-_SU2_TYPES = {3: ("line", 2), 5: ("triangle", 3), 9: ("quad", 4)}
 _SURFACE = ("triangle", "quad")
 _PLOT3D = {".x", ".xyz", ".p3d", ".g", ".grd", ".p2d"}
 
@@ -98,44 +98,13 @@ def _su2_value(line: str, key: str) -> str:
 
 
 def _read_su2(path: Path):
-    """Points, markers {name: {type: [connectivity]}} of a single-zone SU2 file."""
-    lines = _su2_tokens(path)
-    ndime = None
-    points = None
-    markers: dict[str, dict[str, list]] = {}
-    for line in lines:
-        key = line.split("=", 1)[0].strip().upper()
-        if key == "NZONE" and int(_su2_value(line, "NZONE").split()[0]) != 1:
-            raise ValueError(f"{path}: multi-zone SU2 files are not supported")
-        if key == "NDIME":
-            ndime = int(_su2_value(line, "NDIME"))
-        elif key == "NELEM":
-            for _ in range(int(_su2_value(line, "NELEM").split()[0])):
-                next(lines)
-        elif key == "NPOIN":
-            if ndime is None:
-                raise ValueError(f"{path}: NPOIN before NDIME")
-            n = int(_su2_value(line, "NPOIN").split()[0])
-            rows = [next(lines).split() for _ in range(n)]
-            points = np.array([[float(v) for v in r[:ndime]] for r in rows])
-        elif key == "MARKER_TAG":
-            name = _su2_value(line, "MARKER_TAG")
-            count_line = next(lines)
-            if not count_line.upper().startswith("MARKER_ELEMS"):
-                raise ValueError(f"{path}: MARKER_TAG= {name} not followed by MARKER_ELEMS")
-            blocks: dict[str, list] = {}
-            for _ in range(int(_su2_value(count_line, "MARKER_ELEMS"))):
-                parts = next(lines).split()
-                vtk = int(parts[0])
-                if vtk not in _SU2_TYPES:
-                    raise ValueError(f"{path}: marker {name!r}: element type {vtk} is not a line, "
-                                     f"triangle or quad")
-                kind, k = _SU2_TYPES[vtk]
-                blocks.setdefault(kind, []).append([int(v) for v in parts[1:1 + k]])
-            markers[name] = {t: np.array(v, dtype=np.int64) for t, v in blocks.items()}
-    if points is None:
-        raise ValueError(f"{path}: no NPOIN section (not an SU2 mesh?)")
-    return points, markers
+    """Points, markers {name: {type: connectivity}} of an SU2 file (read by `read_mesh`)."""
+    mesh = read_mesh(path, "su2")
+    for name, blocks in mesh.markers.items():
+        for kind in blocks:
+            if kind not in ("line", "triangle", "quad"):
+                raise ValueError(f"{path}: marker {name!r}: {kind} elements are not a line, triangle or quad")
+    return mesh.points, mesh.markers
 
 
 def read_su2_markers(path) -> list[str]:
