@@ -5,7 +5,7 @@ the nodes renumbered from 0 in the order of the file's own node numbers
 (``node_ids`` maps back), so a `jaxmorph.grid.ProjectedGrid` built on
 ``points`` returns coordinates that can be written back by ``node_ids``.
 
-* SU2 (``.su2``): read directly (meshio renames markers to integers); with
+* SU2 (``.su2``): read with `read_mesh` (which keeps the marker names); with
   ``marker=`` only that marker's elements, e.g. the 192 line elements of
   an airfoil wall (``NDIME= 2`` gives ``(N, 2)`` points).  Without a
   marker, every marker's elements.
@@ -15,9 +15,6 @@ the nodes renumbered from 0 in the order of the file's own node numbers
 * plot3d (``.x``, ``.xyz``, ``.p3d``, ``.g``): ASCII or Fortran-unformatted
   multi-block (or single-block) grids with one index dimension of size 1,
   or 2-D (x, y) grids; each block becomes quads, blocks in file order.
-
-Self-contained on purpose: the volume-mesh reader (``read_mesh``) lives
-next to it in ``_mesh.py``.
 """
 
 from __future__ import annotations
