@@ -46,7 +46,14 @@ from jaxtyping import Array, Float, Int
 from ..brep import BRep
 from ..nurbs import NurbsSurface
 from ..rbf import kernel_function
-from ._setup import FaceRefinement, build_problem, refine_face, select_deformable, sides_of
+from ._setup import (
+    FaceRefinement,
+    build_problem,
+    check_like_reference,
+    refine_face,
+    select_deformable,
+    sides_of,
+)
 
 __all__ = ["G0Repair"]
 
@@ -249,18 +256,8 @@ class G0Repair(eqx.Module):
     # -- calling ------------------------------------------------------------------
 
     def _check(self, brep: BRep) -> None:
-        if not isinstance(brep, BRep):
-            raise ValueError(f"brep must be a BRep, got {type(brep).__name__}")
-        if len(brep.faces) != len(self.reference.faces):
-            raise ValueError(f"brep: {len(brep.faces)} faces, the reference has {len(self.reference.faces)}")
-        for f in self.faces:
-            a = brep.faces[f].surface.control_points.shape
-            b = self.reference.faces[f].surface.control_points.shape
-            if a != b:
-                raise ValueError(
-                    f"brep: face {f} has {a[:2]} control points, the (refined) reference {b[:2]}: "
-                    "morph G0Repair.reference, not the original model"
-                )
+        check_like_reference(brep, self.reference, self.faces,
+                             ": morph G0Repair.reference (the refined model), not the original model")
 
     def _arrays(self, brep: BRep, bucket: _Bucket):
         nP = bucket.P_ref.shape[1]

@@ -74,7 +74,7 @@ from ..nurbs import NurbsSurface, local_basis_derivatives_numpy
 from ..rbf import kernel_function
 from . import _g1_nullspace
 from ._basis import apply_rows, curve_rows, spans, surface_rows
-from ._setup import select_deformable, sides_of
+from ._setup import check_like_reference, select_deformable, sides_of
 
 __all__ = ["G1Repair", "basis_with_derivatives", "surface_derivative_rows"]
 
@@ -552,15 +552,7 @@ class G1Repair(eqx.Module):
     # -- calling ------------------------------------------------------------------
 
     def _check(self, brep: BRep) -> None:
-        if not isinstance(brep, BRep):
-            raise ValueError(f"brep must be a BRep, got {type(brep).__name__}")
-        if len(brep.faces) != len(self.reference.faces):
-            raise ValueError(f"brep: {len(brep.faces)} faces, the reference has {len(self.reference.faces)}")
-        for f in self.all_faces:
-            a = brep.faces[f].surface.control_points.shape
-            b = self.reference.faces[f].surface.control_points.shape
-            if a != b:
-                raise ValueError(f"brep: face {f} has {a[:2]} control points, the reference {b[:2]}")
+        check_like_reference(brep, self.reference, self.all_faces)
 
     def _arrays(self, brep: BRep):
         P = jnp.concatenate([brep.faces[f].surface.control_points.reshape(-1, 3) for f in self.all_faces])

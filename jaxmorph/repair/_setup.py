@@ -21,8 +21,8 @@ from ..brep import BRep, edge_test_parameters
 from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
 from ._basis import apply_rows, curve_rows, spans, surface_rows
 
-__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "refine_face", "select_deformable",
-           "sides_of"]
+__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "check_like_reference", "refine_face",
+           "select_deformable", "sides_of"]
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,19 @@ def select_deformable(brep: BRep, deformable) -> tuple[int, ...]:
             raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
         out.add(i)
     return tuple(sorted(out))
+
+
+def check_like_reference(brep, reference: BRep, faces, hint: str = "") -> None:
+    """ValueError unless ``brep`` is a BRep with ``reference``'s faces and control-point shapes."""
+    if not isinstance(brep, BRep):
+        raise ValueError(f"brep must be a BRep, got {type(brep).__name__}")
+    if len(brep.faces) != len(reference.faces):
+        raise ValueError(f"brep: {len(brep.faces)} faces, the reference has {len(reference.faces)}")
+    for f in faces:
+        a = brep.faces[f].surface.control_points.shape
+        b = reference.faces[f].surface.control_points.shape
+        if a != b:
+            raise ValueError(f"brep: face {f} has {a[:2]} control points, the reference {b[:2]}{hint}")
 
 
 def _cell_parameters(surface: NurbsSurface, pcurve, lo: float, hi: float, per_cell: int,
