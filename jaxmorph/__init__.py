@@ -16,6 +16,8 @@ from .brep import continuity as continuity  # noqa: E402
 from .design import Cylindrical as Cylindrical  # noqa: E402
 from .design import DesignSpace as DesignSpace  # noqa: E402
 from .design import Dof as Dof  # noqa: E402
+from .design import Parameterization as Parameterization  # noqa: E402
+from .design import check_gradient as check_gradient  # noqa: E402
 from .grid import ProjectedGrid as ProjectedGrid  # noqa: E402
 from .grid import project_surface_grid as project_surface_grid  # noqa: E402
 from .morph import MorphStep as MorphStep  # noqa: E402
@@ -43,11 +45,13 @@ __all__ = [
     "MultiStepMorph",
     "NurbsCurve",
     "NurbsSurface",
+    "Parameterization",
     "ProjectedGrid",
     "RBFInterpolator",
     "Retrim",
     "VolumeDeformer",
     "__version__",
+    "check_gradient",
     "continuity",
     "morph_brep",
     "project_surface_grid",

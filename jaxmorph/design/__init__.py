@@ -1,7 +1,19 @@
-"""Design variables (directions, scales, bounds) and the map b -> handle displacements."""
+"""Design variables, the differentiable pipeline b -> shape -> grids, and its derivative checks."""
 
+from ._check import GradientCheck as GradientCheck
+from ._check import check_gradient as check_gradient
+from ._parameterization import OUTPUTS as OUTPUTS
+from ._parameterization import Parameterization as Parameterization
 from ._space import Cylindrical as Cylindrical
 from ._space import DesignSpace as DesignSpace
 from ._space import Dof as Dof
 
-__all__ = ["Cylindrical", "DesignSpace", "Dof"]
+__all__ = [
+    "OUTPUTS",
+    "Cylindrical",
+    "DesignSpace",
+    "Dof",
+    "GradientCheck",
+    "Parameterization",
+    "check_gradient",
+]

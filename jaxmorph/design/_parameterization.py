@@ -1,0 +1,473 @@
+r"""`Parameterization`: the whole pipeline b -> shape -> grids as pure, compiled JAX functions.
+
+For a design vector ``b`` the pipeline is
+
+1. handle displacements of every morph step (`DesignSpace.displacements`);
+2. the multi-step RBF morph applied to the control points of the deformable
+   faces (or curves) of the reference model (`jaxmorph.morph_brep`);
+3. optional continuity repair: `jaxmorph.G0Repair`, then `jaxmorph.G1Repair`;
+4. optional re-trimming where deformable faces meet fixed ones
+   (`jaxmorph.Retrim`);
+5. optional surface grid: the CFD surface nodes re-evaluated on the morphed
+   model (`ProjectedGrid.update` / `ProjectedCurveGrid.update`);
+6. optional volume grid: every volume node moved by a `VolumeDeformer`
+   whose wall nodes are the surface grid's nodes, in the same order.
+
+Everything that depends on the reference only (refinement, test points,
+factorizations, projections, RBF sources) is built once, when the
+`Parameterization` is made.  Each output and each derivative is compiled
+once (on first use) and reused for every ``b``: changing ``b`` never
+retraces.
+
+Derivatives:
+
+* ``jacobian(b)``: $\partial x / \partial b$ by ``jax.jacfwd`` (one batched
+  forward pass with one tangent per design variable);
+* ``gradient(b, dFdx)``: $(\partial x / \partial b)^T\, dF/dx$ by ``jax.vjp``,
+  i.e. an adjoint solver's surface (or volume) sensitivity chained to the
+  design variables, at the cost of about one evaluation whatever the number
+  of design variables;
+* ``jvp(b, db)``: $(\partial x / \partial b)\, db$.
+
+The iterative steps (G0 / G1 repair, re-trimming) differentiate by the
+implicit function theorem, so these are exact derivatives of the computed
+shapes, not of an unrolled iteration.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from ..brep import BRep
+from ..grid import ProjectedCurveGrid, ProjectedGrid, project_curve_grid, project_surface_grid
+from ..morph import morph_brep, select_faces
+from ..nurbs import NurbsCurve
+from ..repair import G0Repair, G1Repair, Retrim
+from ..volume import VolumeDeformer
+from ._space import DesignSpace
+
+__all__ = ["Parameterization", "OUTPUTS"]
+
+#: The named outputs of a `Parameterization` (a callable of the morphed model is also accepted).
+OUTPUTS = ("control_points", "surface_nodes", "volume_nodes")
+
+_REPAIRS = {None: (), "none": (), "g0": ("g0",), "g1": ("g0", "g1"), "g0+g1": ("g0", "g1")}
+
+
+def _as_curves(model) -> tuple[NurbsCurve, ...] | None:
+    if isinstance(model, NurbsCurve):
+        return (model,)
+    if isinstance(model, (list, tuple)) and model and all(isinstance(c, NurbsCurve) for c in model):
+        return tuple(model)
+    return None
+
+
+def _curve_selection(n: int, deformable) -> tuple[int, ...]:
+    if deformable is None:
+        return tuple(range(n))
+    if callable(deformable):
+        return tuple(i for i in range(n) if deformable(i))
+    items = [deformable] if isinstance(deformable, (int, np.integer)) else list(deformable)
+    out = set()
+    for item in items:
+        if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)):
+            raise ValueError(f"deformable: expected curve numbers, got {item!r}")
+        if not 0 <= int(item) < n:
+            raise ValueError(f"deformable: curve {int(item)} out of range (the model has {n} curves)")
+        out.add(int(item))
+    return tuple(sorted(out))
+
+
+class _Stages(eqx.Module):
+    """The pytree part of the pipeline (repair / re-trim modules and the reference model)."""
+
+    reference: object
+    g0: G0Repair | None
+    g1: G1Repair | None
+    retrim: Retrim | None
+    volume: VolumeDeformer | None
+
+
+class Parameterization:
+    """A differentiable shape parameterization: design vector b -> B-Rep, control points, grids.
+
+    Args:
+        model: the reference `BRep`, or a sequence of `NurbsCurve` (a 2-D
+            or 3-D curve model such as an airfoil's upper and lower curves).
+        design: the `DesignSpace` (morph steps, handles, design variables).
+        deformable: the faces (or curves) that move: None (all, or every face
+            not in ``retrim``), face numbers, names, colours or a predicate
+            (see `jaxmorph.morph.select_faces`); for curves, curve numbers.
+        repair: continuity repair after the morph: None, ``"g0"`` or
+            ``"g1"`` (G0, then G1 on the reference's G1 edges).
+        retrim: faces that keep their surfaces while their junctions with
+            deformable faces are re-trimmed (`jaxmorph.Retrim`); None: no
+            re-trimming.
+        surface_grid: a `ProjectedGrid` (`ProjectedCurveGrid` for curves)
+            made on `reference` below, or an (N, dim) array of surface
+            nodes, projected here onto the reference (with ``grid_options``).
+        volume: a `VolumeDeformer` whose wall nodes are the surface grid's
+            nodes, in the grid's order (needs ``surface_grid``).
+        g0_options, g1_options, retrim_options, grid_options: keyword
+            arguments for `G0Repair`, `G1Repair`, `Retrim` and
+            `project_surface_grid` / `project_curve_grid`.
+
+    Attributes:
+        reference: the model that is morphed: the input, refined by
+            `G0Repair` and with its junctions re-fitted by `Retrim` where
+            those are used (same geometry).  ``brep(zeros)`` equals it.
+        g0, g1, retrim: the repair / re-trim steps built (or None).
+        surface_grid: the projected surface grid (or None).
+        volume: the volume deformer (or None).
+
+    Outputs ``"control_points"`` (every control point of the model, faces in
+    order then, for curves, curves in order: (M, dim)), ``"surface_nodes"``
+    (N, dim) and ``"volume_nodes"`` (V, dim); or any callable of the morphed
+    model (a `BRep`, or a tuple of curves) returning an array, e.g. a
+    geometric constraint.
+    """
+
+    def __init__(self, model, design: DesignSpace, *, deformable=None, repair: str | None = None,
+                 retrim=None, surface_grid=None, volume: VolumeDeformer | None = None,
+                 g0_options: dict | None = None, g1_options: dict | None = None,
+                 retrim_options: dict | None = None, grid_options: dict | None = None):
+        if not isinstance(design, DesignSpace):
+            raise ValueError(f"design must be a DesignSpace, got {type(design).__name__}")
+        self.design = design
+        curves = _as_curves(model)
+        if curves is None and not isinstance(model, BRep):
+            raise ValueError(f"model must be a BRep or a sequence of NurbsCurve, got {type(model).__name__}")
+        key = repair.lower() if isinstance(repair, str) else repair
+        if key not in _REPAIRS:
+            raise ValueError(f"repair must be None, 'g0' or 'g1', got {repair!r}")
+        stages = _REPAIRS[key]
+        dim = design.morph.dimension
+        g0 = g1 = rt = None
+        if curves is not None:
+            if stages or retrim is not None:
+                raise ValueError("repair and retrim apply to B-Rep models, not to curves")
+            if any(c.dimension != dim for c in curves):
+                raise ValueError(f"the curves must be {dim}-D like the design's handles, got "
+                                 f"{[c.dimension for c in curves]}")
+            self._deformable = _curve_selection(len(curves), deformable)
+            reference = curves
+        else:
+            if dim != 3:
+                raise ValueError(f"a B-Rep model needs 3-D handles, the design's are {dim}-D")
+            reference = model
+            if retrim is not None:
+                rt = Retrim(reference, retrim, **(retrim_options or {}))
+                reference = rt.reference
+                if deformable is None:
+                    deformable = [i for i in range(len(reference.faces)) if i not in rt.fixed]
+            self._deformable = select_faces(reference, deformable)
+            if rt is not None and set(self._deformable) & set(rt.fixed):
+                raise ValueError(f"deformable faces {sorted(set(self._deformable) & set(rt.fixed))} "
+                                 "are also in retrim (fixed)")
+            if "g0" in stages:
+                g0 = G0Repair(reference, deformable=self._deformable, **(g0_options or {}))
+                reference = g0.reference
+            if "g1" in stages:
+                g1 = G1Repair(reference, deformable=self._deformable, **(g1_options or {}))
+        if not self._deformable:
+            raise ValueError("deformable: no face or curve selected")
+        self.is_curves = curves is not None
+        self.reference = reference
+        self.g0, self.g1, self.retrim = g0, g1, rt
+        # faces whose trimming the re-trim step changes: the grid adapts those
+        self._adapt: tuple[int, ...] = ()
+        if rt is not None:
+            changed = {ref.face for j in rt.junctions for ref in reference.edges[j.edge].coedges}
+            changed |= {ref.face for nb in rt.neighbours for ref in reference.edges[nb.edge].coedges}
+            self._adapt = tuple(sorted(f for f in changed if reference.faces[f].loops))
+        self.surface_grid = self._grid(surface_grid, grid_options or {})
+        if volume is not None:
+            if not isinstance(volume, VolumeDeformer):
+                raise ValueError(f"volume must be a VolumeDeformer, got {type(volume).__name__}")
+            if self.surface_grid is None:
+                raise ValueError("volume: a volume grid follows the surface grid; give surface_grid too")
+            n_wall = int(np.asarray(volume.wall_indices).shape[0])
+            if n_wall != self.surface_grid.n_nodes:
+                raise ValueError(f"volume has {n_wall} wall nodes, the surface grid "
+                                 f"{self.surface_grid.n_nodes}: they must be the same nodes, in order")
+        self.volume = volume
+        self._stages = _Stages(reference, g0, g1, rt, volume)
+        self._compiled: dict = {}
+        self._current = design.zeros()
+
+    # -- description --------------------------------------------------------------
+
+    @property
+    def size(self) -> int:
+        """Number of design variables."""
+        return self.design.size
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.design.bounds
+
+    @property
+    def deformable(self) -> tuple[int, ...]:
+        return self._deformable
+
+    def zeros(self) -> Array:
+        return self.design.zeros()
+
+    def __repr__(self) -> str:
+        parts = [f"{self.size} DoF", f"{len(self._deformable)} deformable "
+                 + ("curves" if self.is_curves else "faces")]
+        parts += [name for name, s in (("G0", self.g0), ("G1", self.g1), ("re-trim", self.retrim)) if s]
+        if self.surface_grid is not None:
+            parts.append(f"{self.surface_grid.n_nodes} surface nodes")
+        if self.volume is not None:
+            parts.append(f"{int(np.asarray(self.volume.nodes).shape[0])} volume nodes")
+        return "Parameterization(" + ", ".join(parts) + ")"
+
+    def _grid(self, grid, options: dict):
+        if grid is None:
+            return None
+        if self.is_curves:
+            if isinstance(grid, ProjectedCurveGrid):
+                if len(grid.curves) != len(self.reference) or any(
+                        a.control_points.shape != b.control_points.shape or a.knots != b.knots
+                        for a, b in zip(grid.curves, self.reference)):
+                    raise ValueError("surface_grid was projected onto other curves than the model's")
+                return grid
+            if isinstance(grid, ProjectedGrid):
+                raise ValueError("surface_grid: a curve model needs a ProjectedCurveGrid")
+            return project_curve_grid(self.reference, np.asarray(grid, dtype=np.float64), **options)
+        if isinstance(grid, ProjectedGrid):
+            ref = self.reference
+            if len(grid.brep.faces) != len(ref.faces) or any(
+                    a.surface.control_points.shape != b.surface.control_points.shape
+                    for a, b in zip(grid.brep.faces, ref.faces)):
+                raise ValueError(
+                    "surface_grid was projected onto another model than Parameterization.reference "
+                    "(G0Repair refines the reference: pass the grid's nodes instead and they are "
+                    "projected onto the refined model)")
+            return grid
+        if isinstance(grid, ProjectedCurveGrid):
+            raise ValueError("surface_grid: a B-Rep model needs a ProjectedGrid (or the nodes)")
+        return project_surface_grid(self.reference, np.asarray(grid, dtype=np.float64), **options)
+
+    # -- the pure pipeline --------------------------------------------------------------
+
+    def _model(self, stages: _Stages, b: Array):
+        displacements = self.design.displacements(b)
+        reference = stages.reference
+        if self.is_curves:
+            chosen = self._deformable
+            blocks = [reference[i].control_points for i in chosen]
+            sizes = np.cumsum([0] + [x.shape[0] for x in blocks])
+            moved = self.design.morph(jnp.concatenate(blocks, axis=0), displacements).points
+            out = list(reference)
+            for k, i in enumerate(chosen):
+                c = reference[i]
+                out[i] = NurbsCurve(moved[sizes[k]:sizes[k + 1]], c.knots, c.degree, c.weights)
+            return tuple(out)
+        brep = morph_brep(reference, self.design.morph, displacements, deformable=self._deformable)
+        if stages.g0 is not None:
+            brep = stages.g0(brep)
+        if stages.g1 is not None:
+            brep = stages.g1(brep)
+        if stages.retrim is not None:
+            brep = stages.retrim(brep)
+        return brep
+
+    def _output(self, stages: _Stages, b: Array, output):
+        model = self._model(stages, b)
+        if callable(output):
+            return jnp.asarray(output(model))
+        if output == "control_points":
+            if self.is_curves:
+                return jnp.concatenate([c.control_points for c in model], axis=0)
+            return jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in model.faces], axis=0)
+        grid = self.surface_grid
+        if grid is None:
+            raise ValueError(f"output {output!r} needs a surface grid (Parameterization(surface_grid=...))")
+        nodes = grid.update(model) if self.is_curves else grid.update(model, adapt=self._adapt)
+        if output == "surface_nodes":
+            return nodes
+        if stages.volume is None:
+            raise ValueError("output 'volume_nodes' needs a volume deformer (Parameterization(volume=...))")
+        return stages.volume(nodes - jnp.asarray(grid.nodes))
+
+    def _check_output(self, output):
+        if callable(output):
+            return
+        if output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS} or a callable of the morphed model, "
+                             f"got {output!r}")
+        if output != "control_points" and self.surface_grid is None:
+            raise ValueError(f"output {output!r} needs a surface grid (Parameterization(surface_grid=...))")
+        if output == "volume_nodes" and self.volume is None:
+            raise ValueError("output 'volume_nodes' needs a volume deformer (Parameterization(volume=...))")
+
+    def _b(self, b, name: str = "b") -> Array:
+        b = jnp.asarray(b, dtype=jnp.float64)
+        if b.shape != (self.size,):
+            raise ValueError(f"{name} must have shape ({self.size},), got {b.shape}")
+        return b
+
+    def _compile(self, kind: str, output):
+        key = (kind, output)
+        fn = self._compiled.get(key)
+        if fn is not None:
+            return fn
+
+        def value(stages, b):
+            return self._output(stages, b, output)
+
+        if kind == "value":
+            fn = eqx.filter_jit(value)
+        elif kind == "jacobian":
+            fn = eqx.filter_jit(lambda stages, b: jax.jacfwd(lambda x: value(stages, x))(b))
+        elif kind == "jvp":
+            fn = eqx.filter_jit(lambda stages, b, db: jax.jvp(lambda x: value(stages, x), (b,), (db,))[1])
+        elif kind == "vjp":
+            def vjp(stages, b, g):
+                y, pull = jax.vjp(lambda x: value(stages, x), b)
+                return pull(g.astype(y.dtype))[0]
+            fn = eqx.filter_jit(vjp)
+        elif kind == "vjp_many":
+            def vjp_many(stages, b, g):
+                y, pull = jax.vjp(lambda x: value(stages, x), b)
+                return jax.vmap(lambda gi: pull(gi.astype(y.dtype))[0])(g)
+            fn = eqx.filter_jit(vjp_many)
+        else:  # pragma: no cover - internal
+            raise AssertionError(kind)
+        self._compiled[key] = fn
+        return fn
+
+    # -- public pure functions of b ----------------------------------------------------
+
+    def brep(self, b: ArrayLike) -> BRep:
+        """The morphed (repaired, re-trimmed) `BRep` for ``b``."""
+        if self.is_curves:
+            raise ValueError("brep(b): this parameterization morphs curves; use curves(b)")
+        return self._model_jit(self._b(b))
+
+    def curves(self, b: ArrayLike) -> tuple[NurbsCurve, ...]:
+        """The morphed curves for ``b`` (curve models)."""
+        if not self.is_curves:
+            raise ValueError("curves(b): this parameterization morphs a B-Rep; use brep(b)")
+        return self._model_jit(self._b(b))
+
+    def _model_jit(self, b: Array):
+        fn = self._compiled.get(("model", None))
+        if fn is None:
+            fn = self._compiled[("model", None)] = eqx.filter_jit(self._model)
+        return fn(self._stages, b)
+
+    def evaluate(self, b: ArrayLike, output="surface_nodes") -> Array:
+        """The output (``"control_points"``, ``"surface_nodes"``, ``"volume_nodes"`` or a callable) at b."""
+        self._check_output(output)
+        return self._compile("value", output)(self._stages, self._b(b))
+
+    def control_points(self, b: ArrayLike) -> Float[Array, "m dim"]:
+        """Every control point of the morphed model, (M, dim)."""
+        return self.evaluate(b, "control_points")
+
+    def surface_nodes(self, b: ArrayLike) -> Float[Array, "n dim"]:
+        """The CFD surface-grid nodes on the morphed model, (N, dim), in the grid's order."""
+        return self.evaluate(b, "surface_nodes")
+
+    def volume_nodes(self, b: ArrayLike) -> Float[Array, "v dim"]:
+        """The volume-grid nodes, (V, dim); the wall nodes are ``surface_nodes(b)``."""
+        return self.evaluate(b, "volume_nodes")
+
+    # -- derivatives ----------------------------------------------------------------------
+
+    def jacobian(self, b: ArrayLike, output="surface_nodes") -> Array:
+        """dx/db by ``jax.jacfwd``: shape ``output_shape + (n_dof,)``."""
+        self._check_output(output)
+        return self._compile("jacobian", output)(self._stages, self._b(b))
+
+    def jvp(self, b: ArrayLike, db: ArrayLike, output="surface_nodes") -> Array:
+        """(dx/db) db, shaped like the output."""
+        self._check_output(output)
+        return self._compile("jvp", output)(self._stages, self._b(b), self._b(db, "db"))
+
+    def gradient(self, b: ArrayLike, dFdx: ArrayLike, output="surface_nodes") -> Array:
+        """dF/db = (dx/db)^T dF/dx by ``jax.vjp`` (adjoint chaining), shape (n_dof,).
+
+        ``dFdx`` is shaped like the output (e.g. (N, 3) for the surface
+        nodes), or has one more leading axis for several functions at once
+        (then the result is (n_functions, n_dof)).
+        """
+        self._check_output(output)
+        b = self._b(b)
+        shape = jax.eval_shape(lambda x: self._compile("value", output)(self._stages, x), b).shape
+        g = jnp.asarray(dFdx, dtype=jnp.float64)
+        if g.shape == shape:
+            return self._compile("vjp", output)(self._stages, b, g)
+        if g.ndim == len(shape) + 1 and g.shape[1:] == shape:
+            return self._compile("vjp_many", output)(self._stages, b, g)
+        raise ValueError(f"dFdx must have shape {shape} (or (k,) + {shape}), got {g.shape}")
+
+    def normals(self) -> np.ndarray:
+        """Unit normals (N, dim) of the surface grid's nodes on the reference model.
+
+        For faces: the outward normal ``S_u x S_v`` (reversed with the
+        face's orientation); at joint nodes, the normalised mean over the
+        node's faces.  For curves (2-D): the tangent turned by -90 degrees,
+        i.e. pointing to the right of the curve's direction.
+        """
+        grid = self.surface_grid
+        if grid is None:
+            raise ValueError("normals() needs a surface grid")
+        if self.is_curves:
+            if grid.nodes.shape[1] != 2:
+                raise ValueError("normals() of curve grids are defined in 2-D only")
+            total = np.zeros_like(grid.nodes)
+            for k, c in enumerate(grid.curves):
+                sel = grid.pair_curve == k
+                if not np.any(sel):
+                    continue
+                d = np.array(c.derivatives(jnp.asarray(grid.pair_t[sel]), 1))[:, 1]
+                d /= np.linalg.norm(d, axis=1, keepdims=True)
+                np.add.at(total, grid.pair_node[sel], np.column_stack([d[:, 1], -d[:, 0]]))
+        else:
+            total = np.zeros_like(grid.nodes)
+            for f, face in enumerate(grid.brep.faces):
+                sel = grid.pair_face == f
+                if not np.any(sel):
+                    continue
+                n = np.array(face.surface.normal(jnp.asarray(grid.pair_u[sel]),
+                                                   jnp.asarray(grid.pair_v[sel])))
+                np.add.at(total, grid.pair_node[sel], -n if face.reversed else n)
+        return total / np.maximum(np.linalg.norm(total, axis=1, keepdims=True), 1e-300)
+
+    def normal_jacobian(self, b: ArrayLike) -> Float[Array, "n dof"]:
+        """The normal component of d(surface nodes)/db, (N, n_dof): n_i . dx_i/db_k (for plots)."""
+        J = self.jacobian(b, "surface_nodes")
+        return jnp.einsum("nd,ndk->nk", jnp.asarray(self.normals()), J)
+
+    # -- pyGeo-compatible names ------------------------------------------------------------
+    # pyGeo's DVGeometry keeps the design variables as state and names point sets;
+    # these thin aliases do the same with one design vector and the output names.
+
+    def setDesignVars(self, b: ArrayLike) -> None:  # noqa: N802 - pyGeo's name
+        """Store ``b`` as the current design (used by the pyGeo-style methods)."""
+        self._current = self._b(b)
+
+    def getValues(self) -> np.ndarray:  # noqa: N802 - pyGeo's name
+        """The current design vector (see `setDesignVars`)."""
+        return np.asarray(self._current)
+
+    def totalSensitivity(self, dIdpt: ArrayLike, ptSetName="surface_nodes") -> np.ndarray:  # noqa: N802,N803
+        """pyGeo's name for `gradient` at the current design: (dx/db)^T dI/dx, shape (n_dof,)
+        (or (n_functions, n_dof)); an array, not pyGeo's dictionary of design-variable groups."""
+        return np.asarray(self.gradient(self._current, dIdpt, ptSetName))
+
+    def totalSensitivityTransProd(self, dIdpt: ArrayLike, ptSetName="surface_nodes") -> np.ndarray:  # noqa: N802,N803
+        """pyGeo's name for the transposed product: the same as `totalSensitivity`."""
+        return self.totalSensitivity(dIdpt, ptSetName)
+
+    def totalSensitivityProd(self, vec: ArrayLike, ptSetName="surface_nodes") -> np.ndarray:  # noqa: N802,N803
+        """pyGeo's name for `jvp` at the current design: (dx/db) vec, shaped like the point set."""
+        return np.asarray(self.jvp(self._current, vec, ptSetName))
