@@ -19,6 +19,10 @@ from ._occ_nurbs import curve_from_occ as curve_from_occ
 from ._occ_nurbs import curve_to_occ as curve_to_occ
 from ._occ_nurbs import surface_from_occ as surface_from_occ
 from ._occ_nurbs import surface_to_occ as surface_to_occ
+from ._sensitivity import read_sensitivity as read_sensitivity
+from ._sensitivity import read_su2_sensitivity as read_su2_sensitivity
+from ._sensitivity import wall_normals as wall_normals
+from ._sensitivity import write_sensitivity as write_sensitivity
 from ._step import LENGTH_UNITS as LENGTH_UNITS
 from ._step import read_iges as read_iges
 from ._step import read_step as read_step
