@@ -136,6 +136,8 @@ _ALIASES = {
     "vy": ("sensitivity_y", "y_sens", "dj/dy"),
     "vz": ("sensitivity_z", "z_sens", "dj/dz"),
 }
+_SHOWN = {"point_id": "PointID", "x": "x", "y": "y", "z": "z", "normal": "Surface_Sensitivity",
+          "vx": "Sensitivity_x", "vy": "Sensitivity_y", "vz": "Sensitivity_z"}
 _FIELDS = ("auto", "vector", "normal")
 _MATCHES = ("auto", "point_id", "coordinates")
 
@@ -488,7 +490,9 @@ def _match_rows(
         if k == 2:
             # the nearest node must be clearly the nearest: at most half as far as the next one
             # (near-wall RANS nodes can be 1e-6 chords apart, so no fixed distance would do)
-            on_wall = np.isin(node_of_row, nodes)
+            wall_mask = np.zeros(n_points, dtype=bool)
+            wall_mask[nodes] = True
+            on_wall = wall_mask[nearest[:, 0]] | wall_mask[nearest[:, 1]]
             twin = np.flatnonzero(on_wall & (distance[:, 1] <= np.maximum(2 * distance[:, 0], 1e-300)))
             if twin.size:
                 r = twin[0]
@@ -610,8 +614,7 @@ def read_su2_sensitivity(
     def need(role_list, why):
         absent = [r for r in role_list if r not in roles]
         if absent:
-            wanted = " / ".join(_ALIASES[absent[0]][:2])
-            raise ValueError(f"{path}: no {wanted!r} column ({why}); the file has {table.names}")
+            raise ValueError(f"{path}: no {_SHOWN[absent[0]]!r} column ({why}); the file has {table.names}")
 
     coord_roles = ["x", "y", "z"][:dim]
     vec_roles = ["vx", "vy", "vz"][:dim]
