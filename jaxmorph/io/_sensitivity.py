@@ -91,9 +91,10 @@ column is SU2's ``CSensitivity`` as stored; and
 :math:`\sum_i s_i \hat n_i\cdot\delta x_i` for SU2's 38 Hicks-Henne bumps
 reproduces SU2's converged finite-difference drag gradient for them
 (``of_grad_findiff_1E-3.plt`` in su2code/TestCases) with correlation 0.98,
-least-squares scale 1.02 and 23 % relative L2 error (the difference sits
-near the leading edge, where continuous adjoints on this coarse grid are
-known to be least accurate).  The opposite normal gives the opposite sign;
+least-squares scale 1.02 and 23 % relative L2 error; for the bumps at
+x >= 0.25 the error is 9.5 % (correlation 0.996): the difference sits at the
+leading edge, where a continuous adjoint on this coarse grid is least
+accurate.  The opposite normal gives the opposite sign;
 multiplying once more by the node lengths makes the gradient ~80 times too
 small.
 
