@@ -2,6 +2,7 @@
 
 from ._check import GradientCheck as GradientCheck
 from ._check import check_gradient as check_gradient
+from ._effectiveness import parametric_effectiveness as parametric_effectiveness
 from ._parameterization import OUTPUTS as OUTPUTS
 from ._parameterization import Parameterization as Parameterization
 from ._space import Cylindrical as Cylindrical
@@ -16,4 +17,5 @@ __all__ = [
     "GradientCheck",
     "Parameterization",
     "check_gradient",
+    "parametric_effectiveness",
 ]
