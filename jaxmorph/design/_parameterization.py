@@ -333,11 +333,6 @@ class Parameterization:
                 y, pull = jax.vjp(lambda x: value(stages, x), b)
                 return pull(g.astype(y.dtype))[0]
             fn = eqx.filter_jit(vjp)
-        elif kind == "vjp_many":
-            def vjp_many(stages, b, g):
-                y, pull = jax.vjp(lambda x: value(stages, x), b)
-                return jax.vmap(lambda gi: pull(gi.astype(y.dtype))[0])(g)
-            fn = eqx.filter_jit(vjp_many)
         else:  # pragma: no cover - internal
             raise AssertionError(kind)
         self._compiled[key] = fn
@@ -357,16 +352,41 @@ class Parameterization:
             raise ValueError("curves(b): this parameterization morphs a B-Rep; use brep(b)")
         return self._model_jit(self._b(b))
 
-    def _model_jit(self, b: Array):
-        fn = self._compiled.get(("model", None))
+    def _forward(self, b: Array):
+        """``(model, surface nodes or None)`` at b: one compiled function for both."""
+        fn = self._compiled.get(("forward", None))
         if fn is None:
-            fn = self._compiled[("model", None)] = eqx.filter_jit(self._model)
+            def forward(stages, x):
+                model = self._model(stages, x)
+                if self.surface_grid is None:
+                    return model, None
+                grid = self.surface_grid
+                return model, grid.update(model) if self.is_curves else grid.update(model, adapt=self._adapt)
+            fn = self._compiled[("forward", None)] = eqx.filter_jit(forward)
         return fn(self._stages, b)
+
+    def _model_jit(self, b: Array):
+        return self._forward(b)[0]
 
     def evaluate(self, b: ArrayLike, output="surface_nodes") -> Array:
         """The output (``"control_points"``, ``"surface_nodes"``, ``"volume_nodes"`` or a callable) at b."""
         self._check_output(output)
-        return self._compile("value", output)(self._stages, self._b(b))
+        b = self._b(b)
+        if callable(output):
+            return self._compile("value", output)(self._stages, b)
+        model, nodes = self._forward(b)
+        if output == "surface_nodes":
+            return nodes
+        if output == "control_points":
+            if self.is_curves:
+                return jnp.concatenate([c.control_points for c in model], axis=0)
+            return jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in model.faces], axis=0)
+        fn = self._compiled.get(("volume", None))
+        if fn is None:
+            grid_nodes = jnp.asarray(self.surface_grid.nodes)
+            fn = self._compiled[("volume", None)] = eqx.filter_jit(
+                lambda volume, x: volume(x - grid_nodes))
+        return fn(self._stages.volume, nodes)
 
     def control_points(self, b: ArrayLike) -> Float[Array, "m dim"]:
         """Every control point of the morphed model, (M, dim)."""
@@ -401,21 +421,37 @@ class Parameterization:
         """
         self._check_output(output)
         b = self._b(b)
-        shape = jax.eval_shape(lambda x: self._compile("value", output)(self._stages, x), b).shape
+        shape = self._output_shape(output, b)
         g = jnp.asarray(dFdx, dtype=jnp.float64)
         if g.shape == shape:
             return self._compile("vjp", output)(self._stages, b, g)
         if g.ndim == len(shape) + 1 and g.shape[1:] == shape:
-            return self._compile("vjp_many", output)(self._stages, b, g)
+            fn = self._compile("vjp", output)  # one compiled pull-back, one call per function
+            return jnp.stack([fn(self._stages, b, gi) for gi in g])
         raise ValueError(f"dFdx must have shape {shape} (or (k,) + {shape}), got {g.shape}")
+
+    def _output_shape(self, output, b: Array) -> tuple[int, ...]:
+        if output == "surface_nodes":
+            return tuple(self.surface_grid.nodes.shape)
+        if output == "volume_nodes":
+            return tuple(self.volume.nodes.shape)
+        if output == "control_points":
+            ref = self.reference
+            if self.is_curves:
+                return (sum(c.control_points.shape[0] for c in ref), ref[0].control_points.shape[1])
+            return (sum(f.surface.control_points.shape[0] * f.surface.control_points.shape[1]
+                        for f in ref.faces), 3)
+        return tuple(jax.eval_shape(lambda x: self._output(self._stages, x, output), b).shape)
 
     def normals(self) -> np.ndarray:
         """Unit normals (N, dim) of the surface grid's nodes on the reference model.
 
         For faces: the outward normal ``S_u x S_v`` (reversed with the
         face's orientation); at joint nodes, the normalised mean over the
-        node's faces.  For curves (2-D): the tangent turned by -90 degrees,
-        i.e. pointing to the right of the curve's direction.
+        node's faces.  For curves (2-D): the tangent turned by 90 degrees,
+        to the side facing away from the centroid of the grid's nodes (on
+        average over each curve): outward for an airfoil's upper and lower
+        curves whichever way they run.
         """
         grid = self.surface_grid
         if grid is None:
@@ -424,13 +460,18 @@ class Parameterization:
             if grid.nodes.shape[1] != 2:
                 raise ValueError("normals() of curve grids are defined in 2-D only")
             total = np.zeros_like(grid.nodes)
+            centre = grid.nodes.mean(axis=0)
             for k, c in enumerate(grid.curves):
                 sel = grid.pair_curve == k
                 if not np.any(sel):
                     continue
                 d = np.array(c.derivatives(jnp.asarray(grid.pair_t[sel]), 1))[:, 1]
                 d /= np.linalg.norm(d, axis=1, keepdims=True)
-                np.add.at(total, grid.pair_node[sel], np.column_stack([d[:, 1], -d[:, 0]]))
+                n = np.column_stack([d[:, 1], -d[:, 0]])
+                x = np.asarray(c.evaluate(jnp.asarray(grid.pair_t[sel])))
+                if np.sum(n * (x - centre)) < 0:  # this curve runs the other way round
+                    n = -n
+                np.add.at(total, grid.pair_node[sel], n)
         else:
             total = np.zeros_like(grid.nodes)
             for f, face in enumerate(grid.brep.faces):
