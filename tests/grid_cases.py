@@ -13,10 +13,11 @@ Plain helper module (not a test file), used by ``tests/test_grid*.py``,
   with an exact answer (independent of ``jaxmorph.Retrim``): the wing is
   turned about the body's axis, and the body's p-curves at the junction are
   recomputed by OCC point inversion of the turned junction edges and fitted
-  with the same knots.  The body of revolution is symmetric about that
-  axis, so the turned wing meets it along the turned junction curve: the
-  result is an exact re-trimming (up to the p-curve fit), and the wing's
-  grid nodes must simply turn with the wing.
+  with the same knots (scipy's B-spline basis; OCC evaluates the curves).
+  The body of revolution is symmetric about that axis, so the turned wing
+  meets it along the turned junction curve: the result is an exact
+  re-trimming (up to the p-curve fit), and the wing's grid nodes must
+  simply turn with the wing.
 """
 
 from __future__ import annotations
@@ -161,8 +162,12 @@ def rotated_wing(brep, angle_deg: float, body: int = 0):
     largest 3-D distance between a new p-curve on the body and its turned
     edge at 10 parameters per knot span.
     """
+    from occ_reference import occ_curve_d0, occ_surface_d0
+    from scipy.interpolate import BSpline
+
     import jaxmorph as jm
-    from jaxmorph.nurbs import NurbsCurve, NurbsSurface, basis_functions
+    from jaxmorph.io import curve_to_occ, surface_to_occ
+    from jaxmorph.nurbs import NurbsCurve, NurbsSurface
 
     rot = _rotation(angle_deg)
     rj = jnp.asarray(rot)
@@ -185,6 +190,7 @@ def rotated_wing(brep, angle_deg: float, body: int = 0):
     vertices[moved_vertices] = vertices[moved_vertices] @ rot.T
     # the body's coedges on junction edges (edges shared with a wing face)
     body_face = brep.faces[body]
+    body_occ = surface_to_occ(body_face.surface)
     loops = list(body_face.loops)
     fit_error = 0.0
     for li, loop in enumerate(body_face.loops):
@@ -193,16 +199,18 @@ def rotated_wing(brep, angle_deg: float, body: int = 0):
             if co.edge not in wing_edges:
                 continue
             edge = brep.edges[co.edge]
+            edge_occ = curve_to_occ(edge.curve)
             pc = co.pcurve
             t = _per_span(pc.knots, pc.degree, 3 * (pc.degree + 1))
-            target = np.asarray(edge.curve.evaluate(t)) @ rot.T
+            target = occ_curve_d0(edge_occ, t) @ rot.T
             uv = _invert_on_surface(body_face.surface, target)
-            basis = np.asarray(basis_functions(t, pc.knots, pc.degree))
+            # the fit and its check evaluated by scipy and OCC (not by jaxmorph, and no compiling)
+            basis = BSpline.design_matrix(t, np.asarray(pc.knots), pc.degree).toarray()
             cp, *_ = np.linalg.lstsq(basis, uv, rcond=None)
             new = NurbsCurve(cp, pc.knots, pc.degree, None)
             tt = _per_span(pc.knots, pc.degree, 10)
-            on_body = np.asarray(body_face.surface.evaluate(*np.asarray(new.evaluate(tt)).T))
-            err = np.linalg.norm(on_body - np.asarray(edge.curve.evaluate(tt)) @ rot.T, axis=1).max()
+            on_body = occ_surface_d0(body_occ, *occ_curve_d0(curve_to_occ(new), tt).T)
+            err = np.linalg.norm(on_body - occ_curve_d0(edge_occ, tt) @ rot.T, axis=1).max()
             fit_error = max(fit_error, float(err))
             coedges[ci] = eqx.tree_at(lambda c: c.pcurve, co, new)
         loops[li] = eqx.tree_at(lambda lp: lp.coedges, loop, tuple(coedges))
