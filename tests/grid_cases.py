@@ -9,6 +9,8 @@ Plain helper module (not a test file), used by ``tests/test_grid*.py``,
   patch inside the wing junction: OCC's periodic-spline problem).
 * :func:`gmsh_surface_mesh` -- a triangular surface mesh of a STEP file made
   with gmsh (PyPI ``gmsh``), with the gmsh entity each node lies on.
+* :func:`wing_body_grid` -- the projection of the wing-body mesh nodes onto
+  its B-Rep, computed once per test session.
 * :func:`rotated_wing` -- a morph whose trimming changes, built by hand
   with an exact answer (independent of ``jaxmorph.Retrim``): the wing is
   turned about the body's axis, and the body's p-curves at the junction are
@@ -35,7 +37,8 @@ import jax.numpy as jnp
 import models
 import numpy as np
 
-__all__ = ["SurfaceMesh", "gmsh_surface_mesh", "rotated_wing", "wing_body_case", "wing_body_step"]
+__all__ = ["SurfaceMesh", "gmsh_surface_mesh", "rotated_wing", "wing_body_case", "wing_body_grid",
+           "wing_body_step"]
 
 _TMP = None
 
@@ -58,6 +61,20 @@ def wing_body_case(size: float = 0.07):
 
     step = wing_body_step(_tmp() / "wing_body.step")
     return jm.read_step(step), gmsh_surface_mesh(step, size)
+
+
+@functools.lru_cache(maxsize=1)
+def wing_body_grid():
+    """``project_surface_grid`` of :func:`wing_body_case`'s mesh nodes (default settings).
+
+    Cached for the test session like the case itself: ``test_grid_project``
+    and ``test_grid_update`` check the same projection.  A test that needs a
+    grid whose set-up has not run yet must build its own.
+    """
+    from jaxmorph.grid import project_surface_grid
+
+    brep, mesh = wing_body_case()
+    return project_surface_grid(brep, mesh.nodes)
 
 
 def wing_body_step(path) -> Path:

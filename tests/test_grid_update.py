@@ -34,8 +34,7 @@ def case():
 
 @pytest.fixture(scope="module")
 def grid(case):
-    brep, mesh = case
-    return project_surface_grid(brep, mesh.nodes)
+    return grid_cases.wing_body_grid()  # project_surface_grid(brep, mesh.nodes), as test_grid_project
 
 
 @pytest.fixture(scope="module")
