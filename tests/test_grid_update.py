@@ -86,9 +86,11 @@ def test_jacfwd_through_morph_brep_matches_finite_differences(case, grid):
     x = f(b)
     jitted = jax.jit(f)
     np.testing.assert_allclose(np.asarray(jitted(b)), np.asarray(x), rtol=0, atol=1e-14)
-    jac = np.asarray(jax.jacfwd(f)(b))
+    # jacfwd compiled (eager jacfwd ran op by op: 3x slower), every column against central
+    # differences of the (eager-checked) jitted update
+    jac = np.asarray(jax.jit(jax.jacfwd(f))(b))
     h = 1e-6
-    fd = np.stack([(np.asarray(f(b + h * e)) - np.asarray(f(b - h * e))) / (2 * h)
+    fd = np.stack([(np.asarray(jitted(b + h * e)) - np.asarray(jitted(b - h * e))) / (2 * h)
                    for e in jnp.eye(9)], axis=-1)
     assert np.abs(jac).max() > 0.1
     np.testing.assert_allclose(jac, fd, atol=1e-8)
@@ -169,18 +171,26 @@ def retrimmed(case):
         m = jm.morph_brep(reference, morph, [s * jnp.asarray(d)], deformable=WING)
         return retrim(m)
 
-    out = jax.jit(morphed)(jnp.asarray(1.0))
-    return retrim, grid, morphed, out
+    def nodes(s):
+        m = morphed(s)
+        x = grid.update(m)
+        return x, (m, x)
+
+    # one compiled program gives the morphed B-Rep, its grid nodes and d nodes / d s (compiling
+    # the morph, the update and the derivative separately took three times as long)
+    run = jax.jit(jax.jacfwd(nodes, has_aux=True))
+    jac, (out, x) = run(jnp.asarray(1.0))
+    return retrim, grid, run, out, x, jac
 
 
 def test_retrim_morph_moves_the_grid_into_the_new_domains(case, retrimmed):
     """Acceptance (3-D): inside the new domains, on the morphed B-Rep within 1e-9, no flips."""
     brep, mesh = case
-    _, grid, _, out = retrimmed
+    _, grid, _, out, x, _ = retrimmed  # x: grid.update(out), compiled with the morph
+    x = np.asarray(x)
     diag = float(out.diagonal())
     assert grid.changed_faces(out) == (0, 1, 2)  # the body's hole, the skin's and strip's roots
     uv = np.asarray(grid.parameters(out))
-    x = np.asarray(grid.update(out))
     assert np.linalg.norm(x - mesh.nodes, axis=1).max() > 0.01
     for f in range(len(out.faces)):
         sel = grid.pair_face == f
@@ -210,16 +220,14 @@ def test_retrim_morph_moves_the_grid_into_the_new_domains(case, retrimmed):
 
 @pytest.mark.slow
 def test_jacfwd_through_retrim_matches_finite_differences(retrimmed):
-    _, grid, morphed, _ = retrimmed
+    _, _, run, _, _, jac = retrimmed  # jac: jacfwd of grid.update(morphed(s)) at s = 1
 
-    def f(s):
-        return grid.update(morphed(s))
+    def f(s):  # the nodes, from the primal part of the same compiled program
+        return np.asarray(run(jnp.asarray(s))[1][1])
 
-    s = jnp.asarray(1.0)
-    jac = np.asarray(jax.jit(jax.jacfwd(f))(s))
-    fj = jax.jit(f)
+    jac = np.asarray(jac)
     h = 1e-5
-    fd = (np.asarray(fj(s + h)) - np.asarray(fj(s - h))) / (2 * h)
+    fd = (f(1.0 + h) - f(1.0 - h)) / (2 * h)
     assert np.abs(fd).max() > 1e-2
     np.testing.assert_allclose(jac, fd, atol=2e-9)
 
