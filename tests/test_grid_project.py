@@ -136,12 +136,14 @@ def test_boundary_feet_are_exact():
     assert np.all(np.abs(gv[~on_v]) <= scale_v[~on_v])
     assert np.all(np.where(g.u[on_u] == 0, gu[on_u] >= 0, gu[on_u] <= 0))
     assert np.all(np.where(g.v[on_v] == 0, gv[on_v] >= 0, gv[on_v] <= 0))
-    # no nearer point on the patch (scipy, bounded, 9 starts each) for a sample of the targets
+    # no nearer point on the patch (scipy, bounded, 9 starts each) for a sample of the targets;
+    # the distance evaluated by OCC (independent of jaxmorph, and no JAX dispatch per call)
+    occ = surface_to_occ(s)
     for k in range(0, 150, 10):
-        x = targets[k]
+        x = gp_Pnt(*targets[k])
 
         def f(p, x=x):
-            return float(np.sum((np.asarray(s.evaluate(p[0], p[1])) - x) ** 2))
+            return occ.Value(float(p[0]), float(p[1])).SquareDistance(x)
 
         best = min(minimize(f, [a, b], method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
                             options=dict(ftol=1e-15, gtol=1e-12)).fun
