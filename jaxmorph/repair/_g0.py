@@ -36,6 +36,8 @@ Notes:
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -50,9 +52,12 @@ from ._setup import (
     FaceRefinement,
     build_problem,
     check_like_reference,
+    junction_edges,
     refine_face,
     select_deformable,
+    select_fixed,
     sides_of,
+    touching,
 )
 
 __all__ = ["G0Repair"]
@@ -156,6 +161,10 @@ class G0Repair(eqx.Module):
         reference: the reference `BRep`.
         deformable: faces that may be corrected: None (all), face numbers or
             a predicate ``f(index, face) -> bool``.
+        fixed: the faces a `Retrim` keeps (face numbers, names or a
+            predicate, as `Retrim`'s ``fixed``): their edges with the other
+            faces are *junctions*, left to re-trimming (see Notes).  None:
+            no junctions, every shared edge is repaired.
         tolerance: the G0 target, a fraction of the bounding-box diagonal.
         gap_scale: the largest gap (fraction of the diagonal) morphs are
             expected to open; the refinement policy asks every face to shrink
@@ -171,8 +180,14 @@ class G0Repair(eqx.Module):
 
     Attributes:
         reference: the (refined) reference model; morph this one.
-        report: one `FaceRefinement` per deformable face that has shared edges.
+        report: one `FaceRefinement` per refinable deformable face that has
+            shared edges (faces with a junction edge are not refined).
         faces: the faces repaired.
+        edges: the edges repaired (junction edges excluded).
+        junction_edges: the edges left to re-trimming (empty without ``fixed``).
+        left_to_retrim: ``(face, n)`` per deformable face with a junction
+            edge: ``n`` control points whose support reaches a junction keep
+            the morph.
         buckets: the faces' padded problems, grouped by size (each group is
             solved by one ``vmap``; a few groups instead of padding every face
             to the largest one).
@@ -180,6 +195,37 @@ class G0Repair(eqx.Module):
     Calling the repair on a morphed copy of ``reference`` (same shapes)
     returns the repaired `BRep`; it is a pure function of the arrays (jit,
     jacfwd and vjp work through it).
+
+    Notes:
+        With re-trimming (a fixed fuselage, hub or shroud), the junction
+        edges are `Retrim`'s: the repair neither uses them as residuals (it
+        would pull the deformable face towards the *morphed* junction curve,
+        or, after re-trimming, towards the reference p-curves) nor moves a
+        control point whose support reaches a junction (contains a knot
+        cell its p-curve crosses): those are not Gamma and receive no
+        spreading, so the surface keeps the smooth morph where the new
+        junction is computed.  (On the wing-body model, a repair that only
+        skipped the junction residuals moved the root of the skin and of
+        the trailing-edge strip by Gamma corrections and Wendland-C0
+        spreading, and the re-trimmed junction could no longer be fitted.)
+        Faces with a junction edge are not refined (new knot lines would
+        cross the junction that `Retrim` fits on knots chosen on its
+        reference).  A face all of whose control points reach a junction
+        (a wing skin with one span across its span) is left as it is.  The
+        order is::
+
+            retrim = jm.Retrim(model, fixed)
+            g0 = jm.G0Repair(retrim.reference, deformable, fixed=retrim.fixed)
+            out = retrim(g0(jm.morph_brep(g0.reference, morph, d, deformable)))
+
+        morph, then G0 (the deformable faces meet each other, e.g. along
+        a wing's trailing-edge lines, and at the junction vertices), then
+        re-trimming, which computes the new junctions on the repaired
+        surfaces and refits the edges that end at junction vertices.
+        Not the other way round: re-trimming needs the deformable faces to
+        meet at the junction vertices, and it re-parameterizes the edges
+        that end there, whose G0 test points sit at reference p-curve
+        parameters.
     """
 
     reference: BRep
@@ -187,12 +233,14 @@ class G0Repair(eqx.Module):
     buckets: tuple[_Bucket, ...]
     faces: tuple[int, ...] = eqx.field(static=True)
     edges: tuple[int, ...] = eqx.field(static=True)
+    junction_edges: tuple[int, ...] = eqx.field(static=True)
+    left_to_retrim: tuple[tuple[int, int], ...] = eqx.field(static=True)
     report: tuple[FaceRefinement, ...] = eqx.field(static=True)
     ranks: tuple[int, ...] = eqx.field(static=True)
     n_test_points: tuple[int, ...] = eqx.field(static=True)
     tolerance: float = eqx.field(static=True)
 
-    def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *,
+    def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *, fixed=None,
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
@@ -204,13 +252,27 @@ class G0Repair(eqx.Module):
         if per_cell not in range(1, 9):
             raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
         chosen = select_deformable(reference, deformable)
-        shared = set(reference.shared_edges())
-        faces = tuple(f for f in chosen if any(
-            co.edge in shared and reference.edges[co.edge].curve is not None
-            for loop in reference.faces[f].loops for co in loop.coedges))
-        edges = tuple(sorted({co.edge for f in faces for loop in reference.faces[f].loops
-                              for co in loop.coedges if co.edge in shared
-                              and reference.edges[co.edge].curve is not None}))
+        junctions: tuple[int, ...] = ()
+        if fixed is not None:
+            kept = select_fixed(reference, fixed)
+            if not kept:
+                raise ValueError("fixed: no face selected (None: no junctions)")
+            both = sorted(set(kept) & set(chosen))
+            if deformable is not None and both:
+                raise ValueError(f"fixed: faces {both} are also deformable")
+            chosen = tuple(f for f in chosen if f not in kept)
+            junctions = junction_edges(reference, kept)
+            if not junctions:
+                raise ValueError("fixed: no edge joins a fixed face to a deformable face")
+        shared = set(reference.shared_edges()) - set(junctions)
+
+        def uses(f, which):
+            return {co.edge for loop in reference.faces[f].loops for co in loop.coedges
+                    if co.edge in which and reference.edges[co.edge].curve is not None}
+
+        faces = tuple(f for f in chosen if uses(f, shared))
+        at_junction = {f: uses(f, set(junctions)) for f in faces}
+        edges = tuple(sorted(set().union(*(uses(f, shared) for f in faces))))
         curves = {e: reference.edges[e].curve for e in edges}
         offset, start = {}, 0
         for e in edges:
@@ -224,7 +286,7 @@ class G0Repair(eqx.Module):
         surfaces = list(f.surface for f in reference.faces)
         report = []
         for f in faces:
-            if refine:
+            if refine and not at_junction[f]:
                 s, rep = refine_face(reference, f, reduction=tolerance / gap_scale,
                                      min_degree=min_degree, max_rounds=max_rounds,
                                      max_control_points=max_control_points,
@@ -236,10 +298,31 @@ class G0Repair(eqx.Module):
                 report.append(rep)
         refined = reference.with_surfaces(surfaces)
 
-        problems = []
+        problems, left = [], []
         for f in faces:
-            sides = sides_of(refined, f, surfaces[f], per_span, n_arc, per_cell, newton_steps)
-            problems.append(build_problem(f, surfaces[f], sides, offset, curves, rcond))
+            sides = sides_of(refined, f, surfaces[f], per_span, n_arc, per_cell, newton_steps,
+                             edges=shared)
+            frozen = np.zeros(0, dtype=int)
+            if at_junction[f]:
+                frozen = touching(surfaces[f], sides_of(refined, f, surfaces[f], per_span, n_arc,
+                                                        per_cell, 0, edges=at_junction[f]))
+                left.append((f, int(frozen.size)))
+            problem = build_problem(f, surfaces[f], sides, offset, curves, rcond, frozen)
+            if problem.gamma.size:
+                problems.append(problem)
+        # faces whose every Gamma point reaches a junction are left out: renumber the edge points
+        faces = tuple(p.face for p in problems)
+        kept_edges = tuple(sorted({e for f in faces for e in uses(f, shared)}))
+        if kept_edges != edges:
+            renumber, start = np.full(all_q.shape[0], -1), 0
+            for e in kept_edges:
+                n = curves[e].control_points.shape[0]
+                renumber[offset[e]:offset[e] + n] = start + np.arange(n)
+                start += n
+            problems = [replace(p, e_idx=renumber[p.e_idx]) for p in problems]
+            all_q = np.concatenate([np.asarray(curves[e].control_points) for e in kept_edges]) \
+                if kept_edges else np.zeros((0, 3))
+            edges = kept_edges
         self.Q_ref = jnp.asarray(np.concatenate([all_q, np.zeros((1, 3))]))
         self.buckets = tuple(
             _Bucket([faces[k] for k in group], [surfaces[faces[k]] for k in group],
@@ -248,6 +331,8 @@ class G0Repair(eqx.Module):
         self.reference = refined
         self.faces = faces
         self.edges = edges
+        self.junction_edges = junctions
+        self.left_to_retrim = tuple(left)
         self.report = tuple(report)
         self.ranks = tuple(p.rank for p in problems)
         self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)

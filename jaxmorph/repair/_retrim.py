@@ -78,11 +78,16 @@ on the reference, or the intersection jumped); the junction edges meeting
 at a vertex end apart (the deformable faces do not meet along the
 neighbouring edge); a neighbouring edge vanished.
 
-Order with continuity repair: the deformable faces must meet each other
-(G0) before re-trimming, and the junction edges are re-trimming's, not a
-G0 repair's: a repair that sews the deformable faces to their *morphed*
-junction curves, or to the junction after re-trimming at the reference
-p-curves, moves the faces off the new junction.
+Order with continuity repair: morph, G0 repair, then re-trimming.  The
+deformable faces must meet each other (G0) before re-trimming, and the
+junction edges are re-trimming's, not a G0 repair's: a repair that sews
+the deformable faces to their *morphed* junction curves, or to the
+junction after re-trimming at the reference p-curves, moves the faces off
+the new junction.  Build the repair with this `Retrim`'s fixed faces,
+``G0Repair(retrim.reference, deformable, fixed=retrim.fixed)``: it then
+leaves the junction edges, and the control points whose support reaches
+them, alone (see `G0Repair`), and ``retrim(g0(morphed))`` with
+``morphed`` a morph of ``g0.reference`` is jit- and jacfwd-able.
 """
 
 from __future__ import annotations
@@ -99,6 +104,7 @@ from ..brep import BRep, Coedge, CoedgeRef, Edge, Face, Loop
 from ..nurbs import NurbsCurve, NurbsSurface
 from ._intersect import intersection_residual, newton, solve_on_lines
 from ._retrim_fit import basis_matrix, fit_operator, gauss_samples, greville
+from ._setup import select_fixed
 
 __all__ = ["JunctionPoints", "Retrim"]
 
@@ -169,28 +175,6 @@ class _VertexEnd(NamedTuple):
     end: int  # 0: the edge's start, 1: its end
     neighbour: int  # slot in Retrim.neighbours
     line: int  # the neighbour's coedge (on the junction's deformable face)
-
-
-def _select(brep: BRep, fixed) -> tuple[int, ...]:
-    n = len(brep.faces)
-    if callable(fixed):
-        return tuple(i for i, f in enumerate(brep.faces) if fixed(i, f))
-    if isinstance(fixed, (int, np.integer, str)):
-        fixed = [fixed]
-    out = set()
-    for item in fixed:
-        if isinstance(item, str):
-            found = [i for i, f in enumerate(brep.faces) if f.name == item]
-            if not found:
-                raise ValueError(f"fixed: no face named {item!r}")
-            out.update(found)
-        elif isinstance(item, (int, np.integer)) and not isinstance(item, bool):
-            if not 0 <= int(item) < n:
-                raise ValueError(f"fixed: face {int(item)} out of range (the model has {n} faces)")
-            out.add(int(item))
-        else:
-            raise ValueError(f"fixed: expected face numbers, names or a predicate, got {item!r}")
-    return tuple(sorted(out))
 
 
 def _np(x) -> np.ndarray:
@@ -514,7 +498,7 @@ class Retrim(eqx.Module):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0:
             raise ValueError(f"tolerance must be positive, got {tolerance}")
-        fixed = _select(reference, fixed)
+        fixed = select_fixed(reference, fixed)
         if not fixed:
             raise ValueError("fixed: no face selected")
         if len(fixed) == len(reference.faces):

@@ -21,8 +21,8 @@ from ..brep import BRep, edge_test_parameters
 from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
 from ._basis import apply_rows, curve_rows, spans, surface_rows
 
-__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "check_like_reference", "refine_face",
-           "select_deformable", "sides_of"]
+__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "check_like_reference",
+           "junction_edges", "refine_face", "select_deformable", "select_fixed", "sides_of", "touching"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,36 @@ def select_deformable(brep: BRep, deformable) -> tuple[int, ...]:
     return tuple(sorted(out))
 
 
+def select_fixed(brep: BRep, fixed) -> tuple[int, ...]:
+    """Face numbers from ``fixed``: face numbers, face names or a predicate ``f(index, face)``."""
+    n = len(brep.faces)
+    if callable(fixed):
+        return tuple(i for i, f in enumerate(brep.faces) if fixed(i, f))
+    if isinstance(fixed, (int, np.integer, str)):
+        fixed = [fixed]
+    out = set()
+    for item in fixed:
+        if isinstance(item, str):
+            found = [i for i, f in enumerate(brep.faces) if f.name == item]
+            if not found:
+                raise ValueError(f"fixed: no face named {item!r}")
+            out.update(found)
+        elif isinstance(item, (int, np.integer)) and not isinstance(item, bool):
+            if not 0 <= int(item) < n:
+                raise ValueError(f"fixed: face {int(item)} out of range (the model has {n} faces)")
+            out.add(int(item))
+        else:
+            raise ValueError(f"fixed: expected face numbers, names or a predicate, got {item!r}")
+    return tuple(sorted(out))
+
+
+def junction_edges(brep: BRep, fixed) -> tuple[int, ...]:
+    """Edges with a coedge on a face in ``fixed`` and one on a face not in it (`Retrim`'s junctions)."""
+    fixed = set(fixed)
+    return tuple(i for i, e in enumerate(brep.edges)
+                 if any(r.face in fixed for r in e.coedges) and any(r.face not in fixed for r in e.coedges))
+
+
 def check_like_reference(brep, reference: BRep, faces, hint: str = "") -> None:
     """ValueError unless ``brep`` is a BRep with ``reference``'s faces and control-point shapes."""
     if not isinstance(brep, BRep):
@@ -169,13 +199,16 @@ def _newton(surface: NurbsSurface, pcurve, target: np.ndarray, s: np.ndarray, lo
 
 
 def sides_of(brep: BRep, face: int, surface: NurbsSurface, per_span: int, n_arc: int, per_cell: int,
-             newton_steps: int) -> list[Side]:
-    """Test points of every shared, non-degenerate edge used by ``face`` (``surface``: its surface)."""
+             newton_steps: int, edges=None) -> list[Side]:
+    """Test points of every shared, non-degenerate edge used by ``face`` (``surface``: its surface);
+    ``edges``: only those edges (None: all)."""
     out = []
     for loop in brep.faces[face].loops:
         for co in loop.coedges:
             e = brep.edges[co.edge]
             if e.degenerate or not e.is_shared or e.curve is None:
+                continue
+            if edges is not None and co.edge not in edges:
                 continue
             lo, hi = e.range
             t = np.unique(np.concatenate([
@@ -226,31 +259,46 @@ def _dense(idx, val, n):
     return sparse.csr_matrix((val.ravel(), (rows, idx.ravel())), shape=(idx.shape[0], n))
 
 
-def _select(r_idx, r_val, n):
+def _select(r_idx, r_val, n, frozen=()):
     """Gamma and the spreading targets.
 
     Gamma: control points whose basis value at some test point is >= the mean
     non-zero value there.  Spreading targets: the control points with no
     basis value at any test point, so the spreading cannot reopen the gaps
     the Gamma solve closed (moving points that touch the test points left
-    20x the least-squares residual there on the filleted box).
+    20x the least-squares residual there on the filleted box).  ``frozen``
+    control points are neither (they keep the morph).
     """
     nnz = np.maximum((r_val > 0).sum(1, keepdims=True), 1)
     mean = r_val.sum(1, keepdims=True) / nnz
     chosen = np.unique(r_idx[r_val >= mean * (1.0 - 1e-12)])
     touched = np.unique(r_idx[r_val != 0])
     others = np.setdiff1d(np.arange(n), touched)
-    return chosen, others
+    frozen = np.asarray(frozen, dtype=int)
+    return np.setdiff1d(chosen, frozen), np.setdiff1d(others, frozen)
+
+
+def touching(surface: NurbsSurface, sides: list[Side]) -> np.ndarray:
+    """The control points (flattened indices) whose basis function is non-zero at some of the
+    sides' test points: those whose support reaches the edges (every knot cell the p-curves
+    cross has test points)."""
+    if not sides:
+        return np.zeros(0, dtype=int)
+    uv = np.concatenate([s.uv for s in sides])
+    idx, val = surface_rows(surface, uv[:, 0], uv[:, 1])
+    return np.unique(idx[val != 0])
 
 
 def build_problem(face: int, surface: NurbsSurface, sides: list[Side], edge_offset: dict,
-                  edge_curves: dict, rcond: float) -> FaceProblem:
+                  edge_curves: dict, rcond: float, frozen=()) -> FaceProblem:
+    """The G0 problem of one face; ``frozen`` control points keep the morph (not in Gamma, not
+    spread to)."""
     n = surface.control_points.shape[0] * surface.control_points.shape[1]
     r_idx, r_val, e_idx, e_val = _stack_rows(surface, sides, edge_offset, edge_curves)
-    gamma, others = _select(r_idx, r_val, n)
+    gamma, others = _select(r_idx, r_val, n, frozen)
     B = _dense(r_idx, r_val, n)[:, gamma].toarray()
     u, sv, vt = np.linalg.svd(B, full_matrices=False)
-    keep = sv > rcond * sv[0] if sv.size else sv > 0
+    keep = sv > rcond * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, bool)
     pinv = (vt[keep].T / sv[keep]) @ u[:, keep].T
     return FaceProblem(face, r_idx, r_val, e_idx, e_val, gamma, others, pinv, int(keep.sum()))
 
