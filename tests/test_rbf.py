@@ -166,7 +166,8 @@ def test_derivatives_match_finite_differences(data):
     def f(c, v, pts):
         return RBFInterpolator(c, v, kernel=kernel, sigma=sigma, degree=1)(pts)
 
-    jc, jv, jx = jax.jacfwd(f, argnums=(0, 1, 2))(centers, values, x)
+    jc, jv, jx = jax.jit(jax.jacfwd(f, argnums=(0, 1, 2)))(centers, values, x)
+    f = jax.jit(f)  # compiled once for the finite differences (eager: one RBF solve op by op each)
     h = 1e-6
     for idx in [(0, 0), (7, 2), (19, 1)]:
         e = np.zeros(centers.shape)
@@ -209,12 +210,16 @@ def test_reverse_mode_matches_forward_mode(data):
         return jnp.sum(out**2)
 
     sigma = jnp.asarray(0.9)
-    grads = jax.grad(loss, argnums=(0, 1, 2, 3))(centers, values, x, sigma)
-    fwd = jax.jacfwd(loss, argnums=(0, 1, 2, 3))(centers, values, x, sigma)
+    # compiled (eagerly each derivative ran op by op); the loss values for the finite
+    # differences come from the same compiled value_and_grad
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2, 3)))
+    _, grads = value_and_grad(centers, values, x, sigma)
+    fwd = jax.jit(jax.jacfwd(loss, argnums=(0, 1, 2, 3)))(centers, values, x, sigma)
     for g, f in zip(grads, fwd):
         np.testing.assert_allclose(g, f, rtol=1e-10, atol=1e-12)
     h = 1e-6
-    fd = (loss(centers, values, x, sigma + h) - loss(centers, values, x, sigma - h)) / (2 * h)
+    fd = (value_and_grad(centers, values, x, sigma + h)[0]
+          - value_and_grad(centers, values, x, sigma - h)[0]) / (2 * h)
     np.testing.assert_allclose(grads[3], fd, rtol=1e-6)
 
 
