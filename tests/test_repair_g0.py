@@ -7,10 +7,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from models import filleted_box, lofted_wing
+from models import filleted_box, lofted_wing, wing_body
+from occ_reference import occ_curve_d0, occ_surface_d0
 
 import jaxmorph as jm
-from jaxmorph.io import brep_from_occ, check_step
+from jaxmorph.io import brep_from_occ, check_step, curve_to_occ, surface_to_occ
 
 
 @pytest.fixture(scope="module")
@@ -128,3 +129,65 @@ def test_repair_reduces_the_gaps_of_a_refined_trimmed_face(box_repair):
     before = jm.continuity(moved).max_g0_relative
     after = jm.continuity(repair(moved)).max_g0_relative
     assert after <= 5e-2 * before
+
+
+def _side_gaps(brep, n: int = 401) -> dict[tuple[int, int], float]:
+    """Per (edge, face) of every shared edge: the largest ``|S(p(t)) - C(t)|``, evaluated by OCC."""
+    out = {}
+    for i in brep.shared_edges():
+        e = brep.edges[i]
+        t = np.linspace(*e.range, n)
+        x = occ_curve_d0(curve_to_occ(e.curve), t)
+        for ref in e.coedges:
+            uv = occ_curve_d0(curve_to_occ(brep.coedge(ref).pcurve), t)
+            on = occ_surface_d0(surface_to_occ(brep.faces[ref.face].surface), uv[:, 0], uv[:, 1])
+            out[i, ref.face] = max(out.get((i, ref.face), 0.0), float(np.linalg.norm(on - x, axis=1).max()))
+    return out
+
+
+_call = eqx.filter_jit(lambda repair, brep: repair(brep))  # one compilation for the seeds
+
+
+@pytest.fixture(scope="module")
+def wing_body_repair():
+    brep = brep_from_occ(wing_body().wrapped, name="wing-body")
+    wing = [i for i, f in enumerate(brep.faces) if np.asarray(f.surface.control_points)[..., 1].min() > -1e-9]
+    # the cap refined to degree 4 (as in test_retrim); the skin kept at its size (its probe
+    # refinement would give it ~2,000 control points and this test ~1 minute)
+    return brep, wing, jm.G0Repair(brep, deformable=wing, min_degree=4, max_control_points=300)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_whole_wing_of_a_wing_body(wing_body_repair, seed):
+    """The whole wing deformable, no re-trimming: the junction is an ordinary shared edge.
+
+    A morph from mid span outwards (Wendland handles, no displacement inboard of y ~ 0.7) keeps the
+    junction where it is, on the fixed body; the skin, one span across its span, must still meet
+    it while its outer rows move, and the planar tip cap must meet the bent tip section.
+    """
+    brep, wing, repair = wing_body_repair
+    assert len(wing) == 3 and repair.faces == tuple(wing) and not repair.junction_edges
+    diag = float(brep.diagonal())
+    handles = np.array([[0.3, 2.2, 0.1], [0.9, 2.2, 0.1], [0.55, 3.4, 0.12], [0.95, 3.4, 0.12]])
+    morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 1.5)])
+    d = np.random.default_rng(seed).uniform(-1.0, 1.0, size=handles.shape) * 0.05  # chord 1
+    moved = jm.morph_brep(repair.reference, morph, [d], deformable=wing)
+    repaired = _call(repair, moved)
+    ref, before, after = (_side_gaps(b) for b in (repair.reference, moved, repaired))
+    body = [f for f in range(len(brep.faces)) if f not in wing]
+    junction = [k for k in ref if k[1] in wing and set(brep.edges[k[0]].faces) & set(body)]
+    opened = {k: before[k] - ref[k] for k in ref}
+    left = {k: after[k] - ref[k] for k in ref}  # the repair keeps the reference's own gaps
+    correction = max(float(np.abs(repaired.faces[f].surface.control_points
+                                  - moved.faces[f].surface.control_points).max()) for f in wing)
+    print(f"\nwing-body, whole wing deformable, seed {seed}: largest gap opened "
+          f"{max(opened.values()) / diag:.2e} (at the junction, on the wing: "
+          f"{max(opened[k] for k in junction) / diag:.2e}), left "
+          f"{max(left.values()) / diag:.2e} of the diagonal (reference's own gaps up to "
+          f"{max(ref.values()) / diag:.2e}); largest correction {correction:.2e}")
+    assert max(opened[k] for k in junction) >= 1e-6 * diag and max(opened.values()) >= 1e-4 * diag
+    assert max(left.values()) <= 1e-7 * diag, {k: v / diag for k, v in left.items()}
+    assert correction <= 0.05  # no blow-up through near-singular directions at the root
+    for f in body:
+        assert np.array_equal(np.asarray(repaired.faces[f].surface.control_points),
+                              np.asarray(brep.faces[f].surface.control_points))

@@ -386,16 +386,162 @@ def test_jacobian_matches_central_differences(wing):
 
 
 # -- with G0Repair -------------------------------------------------------------------------
+#
+# The order: morph G0Repair.reference, then G0 repair (built with ``fixed=``: the junction edges
+# and every control point whose support reaches them are left to re-trimming), then Retrim.
+
+# handles at mid span and just beyond the tip (a Wendland kernel is only C2 at its centre): the
+# tip section bends, and the planar tip cap no longer meets it
+OUTER_HANDLES = [[0.6, 2.2, 0.1], [0.55, 3.4, 0.12], [0.95, 3.4, 0.12]]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "G0Repair treats the junction edges as ordinary shared edges: before Retrim it pulls the wing "
-    "skin towards the morphed junction curves and moves its untrimmed control rows by O(1e3), "
-    "after Retrim it pulls the skin at the stale reference p-curves; it needs to leave the "
-    "junction edges to Retrim"))
-def test_composes_with_g0_repair(wing):
-    g0 = jm.G0Repair(wing.reference, deformable=wing.deformable, refine=False)
-    m = jm.morph_brep(g0.reference, wing.morph, [np.full(wing.handles.shape, 0.02)],
-                      deformable=wing.deformable)
-    out = eqx.filter_jit(lambda rt, g0, m: rt(g0(m)))(wing.retrim, g0, m)
-    assert jm.continuity(out).max_g0_relative <= 1e-8
+def _composed(rt, g0, m):
+    repaired = g0(m)
+    return rt(repaired), rt.intersection(repaired), repaired
+
+
+class Composed:
+    """G0Repair (junctions left to the Retrim of the ``wing`` case), a morph that also bends the tip."""
+
+    def __init__(self, wing):
+        self.wing = wing
+        # the cap refined to degree 4 meets the bent tip to ~2e-8 of the diagonal (degree 3: ~1e-7)
+        self.g0 = jm.G0Repair(wing.reference, deformable=wing.deformable, fixed=wing.fixed, min_degree=4)
+        self.handles = np.concatenate([wing.handles, OUTER_HANDLES])
+        self.morph = jm.MultiStepMorph([jm.MorphStep(self.handles, "wendland_c2", 1.8)])
+        self.call = eqx.filter_jit(_composed)
+        self._runs = {}
+
+    def morphed(self, seed: int, tip: bool = True, amplitude: float = 0.05):
+        """Random handle moves up to ``amplitude`` times the chord (``tip``: with the outer handles)."""
+        morph, handles = (self.morph, self.handles) if tip else (self.wing.morph, self.wing.handles)
+        d = np.random.default_rng(seed).uniform(-1.0, 1.0, size=handles.shape) * amplitude * self.wing.chord
+        return jm.morph_brep(self.g0.reference, morph, [d], deformable=self.wing.deformable)
+
+    def run(self, seed: int, tip: bool = True):
+        if (seed, tip) not in self._runs:
+            m = self.morphed(seed, tip)
+            self._runs[seed, tip] = (m, *self.call(self.wing.retrim, self.g0, m))
+        return self._runs[seed, tip]
+
+
+@pytest.fixture(scope="module")
+def composed(wing):
+    return Composed(wing)
+
+
+def test_g0_repair_leaves_the_junctions_to_retrim(wing, composed):
+    g0, rt = composed.g0, wing.retrim
+    assert set(g0.junction_edges) == {j.edge for j in rt.junctions}
+    assert not set(g0.edges) & set(g0.junction_edges)
+    # the skin and the trailing-edge strip have one span across the junction: every control point
+    # reaches it, so they keep the morph; only the tip cap is repaired (and refined)
+    strip_and_skin = {j.face_a for j in rt.junctions}
+    shapes = {f: wing.reference.faces[f].surface.control_points.shape for f in strip_and_skin}
+    assert dict(g0.left_to_retrim) == {f: s[0] * s[1] for f, s in shapes.items()}
+    (cap,) = set(wing.deformable) - strip_and_skin
+    assert g0.faces == (cap,) and [r.face for r in g0.report] == [cap] and g0.report[0].refined
+    with pytest.raises(ValueError, match=r"fixed: faces \[0\] are also deformable"):
+        jm.G0Repair(wing.reference, deformable=[0, 1], fixed=[0])
+    with pytest.raises(ValueError, match="fixed: no face selected"):
+        jm.G0Repair(wing.reference, deformable=wing.deformable, fixed=[])
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_composes_with_g0_repair(wing, composed, seed):
+    """morph -> G0 -> Retrim: the cap meets the bent tip, the junction is re-trimmed, every edge G0."""
+    m, out, points, repaired = composed.run(seed)
+    d = wing.diag
+    cap = composed.g0.faces[0]
+    cap_edges = [i for i in m.shared_edges() if cap in m.edges[i].faces]
+    before = _occ_g0(m, cap_edges)
+    assert max(before.values()) >= 1e-5 * d  # the morph opened the cap's edges
+    after, by_occ = jm.continuity(out), _occ_g0(out)  # OCC: 401 points on every edge
+    on_both = 0.0
+    for jp, j in zip(points, wing.retrim.junctions):
+        sa, sb = out.faces[j.face_a].surface, out.faces[j.face_b].surface
+        xa = occ_surface_d0(surface_to_occ(sa), jp.uv[:, 0], jp.uv[:, 1])
+        xb = occ_surface_d0(surface_to_occ(sb), jp.st[:, 0], jp.st[:, 1])
+        on_both = max(on_both, float(np.abs(xa - xb).max()), float(np.abs(xa - np.asarray(jp.points)).max()))
+    print(f"\nmorph -> G0 -> Retrim, seed {seed}: max G0 {after.max_g0_relative:.2e} (edge "
+          f"{after.worst_g0().edge}; by OCC at 401 points per edge {max(by_occ.values()) / d:.2e}), "
+          f"cap edges {max(before.values()) / d:.2e} -> {max(by_occ[i] for i in cap_edges) / d:.2e}, "
+          f"junction on both surfaces {on_both / d:.2e} (of the diagonal)")
+    assert after.max_g0_relative <= 1e-7, after.summary()
+    assert max(by_occ.values()) <= 1e-7 * d, by_occ
+    assert on_both <= 1e-8 * d
+    for f in range(len(m.faces)):  # G0 moved only the cap; Retrim passes surfaces through
+        same = np.array_equal(np.asarray(repaired.faces[f].surface.control_points),
+                              np.asarray(m.faces[f].surface.control_points))
+        assert same == (f != cap), f
+        assert np.array_equal(np.asarray(out.faces[f].surface.control_points),
+                              np.asarray(repaired.faces[f].surface.control_points))
+    for f in wing.fixed:
+        a, b = wing.brep.faces[f].surface, out.faces[f].surface
+        assert np.array_equal(np.asarray(a.control_points), np.asarray(b.control_points))
+        assert np.array_equal(np.asarray(a.weights), np.asarray(b.weights))
+        assert (a.knots_u, a.knots_v) == (b.knots_u, b.knots_v)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_composes_with_g0_repair_when_only_the_root_moves(wing, composed, seed):
+    """The morph of the Retrim tests (tip row and cap stay): G0 leaves everything to Retrim."""
+    m, out, _, repaired = composed.run(seed, tip=False)
+    for a, b in zip(jax.tree_util.tree_leaves(m), jax.tree_util.tree_leaves(repaired)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    before, after = _occ_g0(m), _occ_g0(out)
+    print(f"\nroot morph, seed {seed}: morph -> G0 -> Retrim: largest edge gap "
+          f"{max(before.values()) / wing.diag:.2e} -> {max(after.values()) / wing.diag:.2e} of the diagonal "
+          "(by OCC, 401 points per edge)")
+    assert max(after.values()) <= 1e-8 * wing.diag, after
+
+
+def test_composed_export_is_valid(wing, composed, tmp_path):
+    _, out, _, _ = composed.run(SEEDS[0])
+    path = jm.write_step(out, tmp_path / "repaired_retrimmed.step")
+    check = check_step(path)
+    assert check.valid and check.free_edges == 0
+    assert check.counts == {k: out.counts[k] for k in check.counts}
+    assert check.max_edge_tolerance <= 1e-7 * wing.diag
+    back = read_step(path)
+    assert back.counts == out.counts
+    gap = max(_occ_g0(back).values())
+    print(f"\nmorph -> G0 -> Retrim: STEP valid, largest edge tolerance {check.max_edge_tolerance:.2e} mm, "
+          f"re-imported largest edge gap {gap / wing.diag:.2e} of the diagonal")
+    assert gap <= 1e-7 * wing.diag
+
+
+def test_composed_jacobian_matches_central_differences(wing, composed):
+    rt, g0 = wing.retrim, composed.g0
+    cap = g0.faces[0]
+    space = jm.DesignSpace(composed.morph, [jm.Dof(0, 0, "z", 0.05), jm.Dof(0, 6, "z", 0.05),
+                                            jm.Dof(0, [3, 4], "x", 0.05)])
+    offset = np.random.default_rng(5).uniform(-1.0, 1.0, size=composed.handles.shape) * 0.03
+
+    def morphed(b):
+        d = space.displacements(b)[0] + offset
+        return jm.morph_brep(g0.reference, composed.morph, [d], deformable=wing.deformable)
+
+    def flat(out, points, repaired):
+        pieces = [jp.points.reshape(-1) for jp in points]
+        pieces += [out.edges[j.edge].curve.control_points.reshape(-1) for j in rt.junctions]
+        pieces += [out.faces[cap].surface.control_points.reshape(-1), out.vertices.reshape(-1)]
+        return jnp.concatenate(pieces)
+
+    b0 = jnp.array([0.3, -0.4, 0.5])
+    jac = np.asarray(jax.jit(jax.jacfwd(lambda b: flat(*_composed(rt, g0, morphed(b)))))(b0))
+    morph = jax.jit(morphed)
+
+    def f(b):  # the shared compiled call
+        return np.asarray(flat(*composed.call(rt, g0, morph(b))))
+
+    # G0 is linear in the control points, so the step can be large: the cap's least squares
+    # amplifies round-off (to ~5e-12 in its control points), which dominates at h = 1e-5
+    h = 1e-4
+    fd = np.stack([(f(b0 + h * e) - f(b0 - h * e)) / (2 * h) for e in np.eye(3)], 1)
+    relative = np.abs(jac - fd).max(0) / np.abs(jac).max(0)
+    print(f"\nmorph -> G0 -> Retrim: jacfwd vs central differences (h = {h}): relative difference per DoF "
+          + ", ".join(f"{r:.1e}" for r in relative) + f" ({jac.shape[0]} outputs)")
+    assert np.all(np.abs(jac).max(0) > 1e-3)
+    assert np.all(relative[:2] <= 1e-6)
+    assert relative[2] <= 1e-5  # a small column (max ~8e-3): the cap's round-off weighs more
