@@ -24,6 +24,12 @@ def wing():
     return brep_from_occ(lofted_wing().wrapped, name="lofted wing")
 
 
+@pytest.fixture(scope="module")
+def box_report(box):
+    """continuity(box), used by two tests (it runs op by op: seconds per call)."""
+    return jm.continuity(box)
+
+
 def _occ_gaps(brep, edge_index, t):
     """Per coedge: OCC distance between the edge curve point and the surface at the p-curve
     point, and OCC's projection distance of the edge point onto the surface (a lower bound)."""
@@ -46,8 +52,8 @@ def _occ_gaps(brep, edge_index, t):
     return out
 
 
-def test_unperturbed_models_are_watertight_and_angles_are_right(box, wing):
-    rep = jm.continuity(box)
+def test_unperturbed_models_are_watertight_and_angles_are_right(box, box_report, wing):
+    rep = box_report
     assert len(rep.edges) == len(box.shared_edges()) > 0
     assert rep.max_g0_relative <= 1e-9
     # the box's fillets meet its sides tangentially; the top/bottom meet everything at 90 deg
@@ -82,9 +88,9 @@ def test_gaps_of_a_perturbed_face_match_occ(wing):
     assert checked >= 2
 
 
-def test_g1_angle_of_a_bent_face(box):
+def test_g1_angle_of_a_bent_face(box, box_report):
     # tilt one fillet's control points: the junctions with its neighbours stop being tangent
-    rep0 = jm.continuity(box)
+    rep0 = box_report
     tangent = [e for e in rep0.edges if e.g1_degrees <= 1e-6]
     # the fillet (curved) face of a tangent junction
     face = next(f for f in tangent[0].faces
