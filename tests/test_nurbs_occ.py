@@ -30,10 +30,13 @@ from jaxmorph.nurbs import _eval
 
 N_POINTS = 10_000
 
-# Degrees 1-5 in each direction: every degree appears in u and in v.
+# Degrees 1-5 in each direction: every degree appears in u and in v, rational and not, and
+# degree 1 (second derivatives zero, or from the weights only) in each direction.  Each case
+# compiles three kernels per surface kernel (~10 s for degree 5 x 5), so equal degrees appear
+# only twice (1 x 1 rational, 2 x 2 polynomial): p != q also catches an exchange of u and v.
 SURFACE_CASES = [
-    (1, 1, True), (1, 4, False), (2, 3, True), (3, 3, True), (3, 5, False),
-    (4, 2, True), (5, 1, True), (5, 5, True), (2, 2, False),
+    (1, 1, True), (1, 4, False), (2, 3, True), (3, 5, False),
+    (4, 2, True), (5, 1, True), (2, 2, False),
 ]
 CURVE_CASES = [(p, dim, rational) for p in range(1, 10) for dim, rational in
                [(3, True), (2, p % 2 == 0)]]
