@@ -2,6 +2,13 @@
 
 from ._check import GradientCheck as GradientCheck
 from ._check import check_gradient as check_gradient
+from ._constraints import Cylinder as Cylinder
+from ._constraints import area as area
+from ._constraints import min_distance as min_distance
+from ._constraints import point_offset as point_offset
+from ._constraints import thickness as thickness
+from ._constraints import volume as volume
+from ._constraints import volume_breakpoints as volume_breakpoints
 from ._effectiveness import parametric_effectiveness as parametric_effectiveness
 from ._parameterization import OUTPUTS as OUTPUTS
 from ._parameterization import Parameterization as Parameterization
@@ -11,11 +18,18 @@ from ._space import Dof as Dof
 
 __all__ = [
     "OUTPUTS",
+    "Cylinder",
     "Cylindrical",
     "DesignSpace",
     "Dof",
     "GradientCheck",
     "Parameterization",
     "check_gradient",
+    "area",
+    "min_distance",
     "parametric_effectiveness",
+    "point_offset",
+    "thickness",
+    "volume",
+    "volume_breakpoints",
 ]
