@@ -21,7 +21,10 @@ Iterative parts (foot points, abscissa parameters) are solved without
 derivatives and then differentiated exactly: by one final Newton step from a
 ``stop_gradient`` start (implicit function theorem) or by the envelope
 theorem (the distance at the foot point does not change to first order when
-the foot moves).
+the foot moves).  Those searches run in NumPy on the host through
+``jax.pure_callback`` (``vmap`` calls them once per batch element): a JAX
+loop per face compiled for seconds, the host iterations take milliseconds.
+On an accelerator this means a small device-to-host transfer per call.
 """
 
 from __future__ import annotations
@@ -654,8 +657,11 @@ def volume(
     with fewer knot spans (then $-\oint G\,du$, G integrated along v).
 
     For polynomial (non-rational) faces and p-curves the quadrature is exact
-    up to rounding when the crossings are known (``breaks``); rational
-    faces (cylinders, fillets) get extra points and reach ~1e-12 relative.
+    up to rounding when the crossings are known (``breaks``; the number of
+    points per interval is capped at 24, which was at rounding level for
+    degree-8 trimming curves); rational faces (cylinders, fillets) get extra
+    points (a tube of rational cylinders with holes in its planar faces:
+    4e-16 relative to the exact volume).
 
     Args:
         brep: a B-Rep whose faces bound a closed volume (closed shells).
@@ -663,8 +669,9 @@ def volume(
             it was morphed from (same p-curves and knots).  None: computed
             here when the p-curves are concrete (also inside ``jit`` when
             they are constants); when they are traced, only the p-curves'
-            knots split the quadrature (a warning says so): accurate, but
-            not exact.
+            knots split the quadrature (a warning says so): 8e-5 relative
+            error on the lofted wing, whose skin's p-curves cross 188 knot
+            lines.
         origin: the point o (default: the coordinate origin).  For a closed
             surface V does not depend on it; with small gaps between faces
             it does, by about gap area times distance.
