@@ -238,8 +238,8 @@ class _HostSurface:
         sv, bv = _basis_ders_np(v, self.kv, self.q, order)
         iu = su[:, None] - self.p + np.arange(self.p + 1)
         iv = sv[:, None] - self.q + np.arange(self.q + 1)
-        local = self.cols[iu[:, :, None], iv[:, None, :]]
-        h = np.einsum("nka,nabc,nlb->nklc", bu, local, bv)
+        local = self.cols[iu[:, :, None], iv[:, None, :]]  # (N, p+1, q+1, c)
+        h = np.einsum("nlb,nkbc->nklc", bv, np.einsum("nka,nabc->nkbc", bu, local))
         return _rational_np(h, order) if self.rational else h
 
     def points(self, u, v) -> np.ndarray:
@@ -839,14 +839,14 @@ def _host_newton(ders, points, target: _HostTarget, theta, lo, hi, iterations: i
     ``points(theta (M, k)) -> (M, 3)``.  The exact Hessian where it is
     positive definite, else Gauss-Newton (with a negligible Levenberg term
     for singular Jacobians at poles); a parameter on a bound that the
-    gradient pushes outwards is frozen (active set); the new point is the
-    best of the step and of a steepest-descent step, each times
-    1, 1/2, ..., 2^-16 (or none: then the point is done).
+    gradient pushes outwards is frozen (active set); the step length is the
+    first of 1, 1/2, ..., 2^-16 that decreases the distance, for that step
+    and then for a steepest-descent step; when none does, the point is done.
     """
     theta = theta.copy()
     k = theta.shape[1]
     span = hi - lo
-    alphas = np.append(0.5 ** np.arange(17), 0.0)
+    alphas = 0.5 ** np.arange(17)
     active = np.arange(theta.shape[0])
     for _ in range(iterations):
         if active.size == 0:
@@ -881,17 +881,30 @@ def _host_newton(ders, points, target: _HostTarget, theta, lo, hi, iterations: i
         for d in (np.where(free, step, 0.0), sd):
             big = np.max(np.abs(d) / (0.25 * span), axis=1, initial=0.0)
             dirs.append(d / np.maximum(big, 1.0)[:, None])
-        moving = np.any(np.abs(dirs[0]) > 1e-15 * np.maximum(span, np.abs(th)), axis=1)
-        # Newton (or Gauss-Newton) steps and steepest-descent steps, each with a range
-        # of lengths (a nearly singular model can point almost across the descent)
-        trial = np.concatenate([np.clip(th[None] + alphas[:, None, None] * d[None], lo, hi) for d in dirs])
-        xt = points(trial.reshape(-1, k)).reshape(trial.shape[0], -1, 3).swapaxes(0, 1)  # (T, A, 3)
-        f = np.sum((xt - tgt.project(xt)) ** 2, axis=-1)  # (T, A)
-        f0 = f[:, alphas.size - 1]
-        best = np.argmin(f, axis=1)
-        theta[active] = trial[best, np.arange(th.shape[0])]
-        # done: no step left, or no strict decrease possible any more (rounding)
-        improved = f[np.arange(th.shape[0]), best] < f0
+        # converged when the step is below 1e-13 of the range (the distance is then
+        # exact to rounding, being stationary; its gradient to ~1e-13)
+        moving = np.any(np.abs(dirs[0]) > 1e-13 * np.maximum(span, np.abs(th)), axis=1)
+        # step lengths 1, 1/2, ..., 2^-16 of the Newton (or Gauss-Newton) step, then of
+        # a steepest-descent step (a nearly singular model can point almost across
+        # the descent); only the points that have not decreased yet are evaluated
+        f0 = np.sum(r * r, axis=-1)
+        new = th.copy()
+        todo = np.arange(th.shape[0])
+        for d, lengths in ((dirs[0], alphas[:1]), (dirs[0], alphas[1:]), (dirs[1], alphas)):
+            if todo.size == 0:
+                break
+            trial = np.clip(th[todo][None] + lengths[:, None, None] * d[todo][None], lo, hi)  # (A, R, k)
+            xt = points(trial.reshape(-1, k)).reshape(lengths.size, todo.size, 3).swapaxes(0, 1)
+            ft = np.sum((xt - tgt.subset(todo).project(xt)) ** 2, axis=-1)  # (R, A)
+            better = ft < f0[todo][:, None]
+            hit = np.any(better, axis=1)
+            first = np.argmax(better, axis=1)
+            new[todo[hit]] = trial[first[hit], np.flatnonzero(hit)]
+            todo = todo[~hit]
+        theta[active] = new
+        # done: no step left, or no decrease possible any more (rounding)
+        improved = np.ones(th.shape[0], dtype=bool)
+        improved[todo] = False
         active = active[moving & improved]
     return theta
 
@@ -921,24 +934,35 @@ def _inside_np(segs: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 def _starts(pts: np.ndarray, target: _HostTarget, shape: tuple[int, ...], starts: int, ok=None):
     """Up to ``starts`` start samples per target: the best local minima of the sampled
-    distance (over the sample grid of the given shape), best first: ``(T, starts)``."""
-    x = np.broadcast_to(pts, (target.count,) + pts.shape)
-    d2 = np.sum((x - target.project(x)) ** 2, axis=-1)  # (T, G)
-    if ok is not None:
-        d2 = np.where(ok[None], d2, np.inf)
-    grid = d2.reshape((-1,) + shape)
-    padded = np.pad(grid, [(0, 0)] + [(1, 1)] * len(shape), constant_values=np.inf)
-    local = np.ones(grid.shape, dtype=bool)
-    for offset in np.ndindex(*(3,) * len(shape)):
-        if all(o == 1 for o in offset):
-            continue
-        sl = (slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, shape))
-        local &= grid <= padded[sl]
-    score = np.where(local.reshape(d2.shape) & np.isfinite(d2), d2, np.inf)
-    order = np.argsort(score, axis=1, kind="stable")[:, :starts]
-    best = np.argmin(d2, axis=1)[:, None]
-    order = np.where(np.isfinite(np.take_along_axis(score, order, 1)), order, best)
-    return order, np.isfinite(np.min(d2, axis=1))
+    distance (over the sample grid of the given shape), best first: ``(T, starts)``;
+    and whether any sample was allowed (``ok``).  Targets go in chunks of ~2e6 distances."""
+    n_t = target.count
+    chunk = max(1, 2_000_000 // max(pts.shape[0], 1))
+    order = np.zeros((n_t, starts), dtype=np.int64)
+    found = np.zeros(n_t, dtype=bool)
+    for lo in range(0, n_t, chunk):
+        rows = np.arange(lo, min(n_t, lo + chunk))
+        tgt = target.subset(rows)
+        x = np.broadcast_to(pts, (rows.size,) + pts.shape)
+        d2 = np.sum((x - tgt.project(x)) ** 2, axis=-1)  # (T, G)
+        if ok is not None:
+            d2 = np.where(ok[None], d2, np.inf)
+        grid = d2.reshape((-1,) + shape)
+        padded = np.pad(grid, [(0, 0)] + [(1, 1)] * len(shape), constant_values=np.inf)
+        local = np.ones(grid.shape, dtype=bool)
+        for offset in np.ndindex(*(3,) * len(shape)):
+            if all(o == 1 for o in offset):
+                continue
+            sl = (slice(None),) + tuple(slice(o, o + n) for o, n in zip(offset, shape))
+            local &= grid <= padded[sl]
+        score = np.where(local.reshape(d2.shape) & np.isfinite(d2), d2, np.inf)
+        best = np.argsort(score, axis=1, kind="stable")[:, :starts]
+        if best.shape[1] < starts:  # fewer samples than starts
+            best = np.pad(best, [(0, 0), (0, starts - best.shape[1])], mode="edge")
+        nearest = np.argmin(d2, axis=1)[:, None]
+        order[rows] = np.where(np.isfinite(np.take_along_axis(score, best, 1)), best, nearest)
+        found[rows] = np.isfinite(np.min(d2, axis=1))
+    return order, found
 
 
 def _best_of(target: _HostTarget, x: np.ndarray, n_t: int, starts: int, ok=None) -> np.ndarray:
