@@ -450,10 +450,14 @@ def wing(solids):
 
 
 def test_min_distance_points_to_brep(wing):
-    """Trimmed faces: feet on faces, on edges and at vertices, against BRepExtrema."""
+    """Trimmed faces: feet inside faces, on edges and next to vertices, against BRepExtrema."""
     rng = np.random.default_rng(0)
     lo, hi = (np.asarray(a) for a in wing.bounding_box())
     pts = lo - 0.1 + (hi - lo + 0.2) * rng.random((16, 3))
+    # beyond the trailing-edge corners, pushed out along the span too
+    verts = np.asarray(wing.vertices)
+    out = verts - verts.mean(axis=0)
+    pts = np.concatenate([pts, verts + 0.2 * out / np.linalg.norm(out, axis=1, keepdims=True)])
     d = np.asarray(jax.jit(lambda b, p: min_distance(b, p, reduce="none"))(wing, pts))
     shell = _shell(wing)
     ref = np.array([_occ_distance(BRepBuilderAPI_MakeVertex(gp_Pnt(*p)).Vertex(), shell) for p in pts])
