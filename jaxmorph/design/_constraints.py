@@ -1116,17 +1116,18 @@ def min_distance(
     ``jax.pure_callback``, so this works under ``jit``, ``vmap``, ``grad``
     and ``jacfwd``): for every target (each point, or the cylinder as a
     whole) and surface, the best few local minima of the distance sampled
-    on a parameter grid (``samples`` per knot span and direction), then
-    from each of them bounded Newton
-    iterations on $\tfrac12 d(S(u, v))^2$ -- Gauss-Newton where the Hessian
-    is not positive definite, an active set on the parameter bounds, a
-    backtracking step length -- with d the distance to the point or to the
-    solid cylinder (a convex set: $\nabla \tfrac12 d^2 = x - P(x)$, P the
+    on a parameter grid (``samples`` per knot span and direction), and from
+    each of them bounded Newton iterations on $\tfrac12 d(S(u, v))^2$
+    (Gauss-Newton where the Hessian is not positive definite, steepest
+    descent where neither decreases d, an active set on the parameter
+    bounds, backtracking), with d the distance to the point or to the solid
+    cylinder (a convex set: $\nabla \tfrac12 d^2 = x - P(x)$, P the
     nearest-point map).  The distance is then evaluated in JAX at the foot,
     with (u, v) fixed: by the envelope theorem the derivative of the minimum
     with respect to the geometry (control points, weights, the points, the
     cylinder) is the partial derivative at the fixed foot, which is exact,
-    also for a foot on the parameter boundary.
+    also for a foot on the parameter boundary.  Cost: 500 points to the
+    4-face lofted wing took ~2 s of host time; one cylinder ~0.1 s.
 
     For a `BRep` the faces are trimmed: a foot outside a face's trimmed
     domain (even-odd test against its sampled p-curves) is discarded, and
