@@ -9,9 +9,9 @@ Three models, each through a different part of the pipeline:
   volume grid (`VolumeDeformer`);
 * ``wing``: the bundled demo wing (STEP), whose planar tip cap the morph
   opens: G0 repair, a gmsh surface grid;
-* ``wing_body``: a wing fused to a fixed body of revolution: re-trimming
-  of the junction, a gmsh surface grid whose body nodes follow the new
-  trimming.
+* ``wing_body``: a wing fused to a fixed body of revolution: G0 repair
+  (which leaves the junction to re-trimming), re-trimming of the junction,
+  a gmsh surface grid whose body nodes follow the new trimming.
 
 References: central finite differences of the outputs (computed here, not
 by `check_gradient`), the explicit products J^T g and J db, and the
@@ -104,7 +104,8 @@ def _wing_body():
     handles = [[0.0, 0.35, 0.0], [1.0, 0.35, 0.0], [0.5, 0.0, 0.0], [0.25, 1.0, 0.03], [0.95, 1.0, 0.03]]
     step = jm.MorphStep(handles, "wendland_c2", 1.8)
     dofs = [jm.Dof(0, k, "z", 0.02) for k in range(5)] + [jm.Dof(0, 3, "x", 0.02)]
-    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=body, surface_grid=mesh.nodes)
+    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=body, repair="g0",
+                             surface_grid=mesh.nodes)
     return Model("wing_body", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
 
 
@@ -301,13 +302,15 @@ def test_repair_and_retrim_are_applied():
     wing = _MODELS.get("wing") or _BUILDERS["wing"]()
     _MODELS["wing"] = wing
     p = wing.param
-    assert p.g0 is not None and p.retrim is None
+    assert p.g0 is not None and p.retrim is None and not p.g0.junction_edges
     morphed = jm.morph_brep(p.reference, p.design.morph, p.design.displacements(wing.b))
     assert jm.continuity(morphed).max_g0_relative > 1e-5  # the morph opens the tip cap
     assert jm.continuity(p.brep(wing.b)).max_g0_relative <= 1e-7
     wb = _MODELS.get("wing_body") or _BUILDERS["wing_body"]()
     _MODELS["wing_body"] = wb
     q = wb.param
+    assert q.g0 is not None and q.retrim is not None
+    assert set(q.g0.junction_edges) == {j.edge for j in q.retrim.junctions}
     out = q.brep(wb.b)
     assert jm.continuity(out).max_g0_relative <= 1e-7  # the junction p-curves follow the wing
     for f in q.retrim.fixed:  # the body keeps its surface bit for bit

@@ -7,7 +7,10 @@ For a design vector ``b`` the pipeline is
    faces (or curves) of the reference model (`jaxmorph.morph_brep`);
 3. optional continuity repair: `jaxmorph.G0Repair`, then `jaxmorph.G1Repair`;
 4. optional re-trimming where deformable faces meet fixed ones
-   (`jaxmorph.Retrim`);
+   (`jaxmorph.Retrim`).  With re-trimming, the G0 repair is built with
+   ``fixed=`` the same faces: it leaves the junction edges, and the control
+   points that reach them, to the re-trimming (the order morph -> G0 -> G1
+   -> re-trim that `G0Repair` documents);
 5. optional surface grid: the CFD surface nodes re-evaluated on the morphed
    model (`ProjectedGrid.update` / `ProjectedCurveGrid.update`);
 6. optional volume grid: every volume node moved by a `VolumeDeformer`
@@ -169,7 +172,12 @@ class Parameterization:
                 raise ValueError(f"deformable faces {sorted(set(self._deformable) & set(rt.fixed))} "
                                  "are also in retrim (fixed)")
             if "g0" in stages:
-                g0 = G0Repair(reference, deformable=self._deformable, **(g0_options or {}))
+                # G0 leaves the junction edges (and the control points that reach them) to Retrim:
+                # the order is morph -> G0 -> G1 -> Retrim
+                options = dict(g0_options or {})
+                if rt is not None:
+                    options.setdefault("fixed", rt.fixed)
+                g0 = G0Repair(reference, deformable=self._deformable, **options)
                 reference = g0.reference
             if "g1" in stages:
                 g1 = G1Repair(reference, deformable=self._deformable, **(g1_options or {}))
