@@ -30,8 +30,14 @@ def _largest_face(brep):
 def test_all_faces_move_with_the_same_map(wing, morph):
     d = [np.array([[0, 0, 0.1], [0.0, 0.05, 0], [0, 0, 0.02]])]
     moved = jm.morph_brep(wing, morph, d)
-    for f0, f1 in zip(wing.faces, moved.faces):
-        expected = morph(f0.surface.control_points.reshape(-1, 3), d).points
+    # the map is pointwise: one call on every face and edge control point and vertex
+    # (a call per array compiled a morph per shape)
+    blocks = ([np.asarray(f.surface.control_points).reshape(-1, 3) for f in wing.faces]
+              + [np.asarray(e.curve.control_points) for e in wing.edges] + [np.asarray(wing.vertices)])
+    mapped = np.asarray(morph(np.concatenate(blocks), d).points)
+    mapped = np.split(mapped, np.cumsum([len(b) for b in blocks])[:-1])
+    n_faces, n_edges = len(wing.faces), len(wing.edges)
+    for f0, f1, expected in zip(wing.faces, moved.faces, mapped[:n_faces]):
         np.testing.assert_allclose(f1.surface.control_points.reshape(-1, 3), expected, atol=1e-14)
         assert f1.surface.knots_u == f0.surface.knots_u and f1.surface.knots_v == f0.surface.knots_v
         if f0.surface.weights is not None:
@@ -39,10 +45,9 @@ def test_all_faces_move_with_the_same_map(wing, morph):
         for l0, l1 in zip(f0.loops, f1.loops):
             for c0, c1 in zip(l0.coedges, l1.coedges):  # p-curves are unchanged
                 np.testing.assert_array_equal(c1.pcurve.control_points, c0.pcurve.control_points)
-    for e0, e1 in zip(wing.edges, moved.edges):
-        expected = morph(e0.curve.control_points, d).points
+    for e1, expected in zip(moved.edges, mapped[n_faces:n_faces + n_edges]):
         np.testing.assert_allclose(e1.curve.control_points, expected, atol=1e-14)
-    np.testing.assert_allclose(moved.vertices, morph(wing.vertices, d).points, atol=1e-14)
+    np.testing.assert_allclose(moved.vertices, mapped[-1], atol=1e-14)
     # faces whose control points coincide along their shared edge stay watertight
     assert moved.counts == wing.counts
 
@@ -81,12 +86,15 @@ def test_jacobian_of_control_points_matches_finite_differences(wing, morph):
         return jm.morph_brep(wing, morph, space.displacements(b)).faces[main].surface.control_points
 
     b0 = jnp.array([0.3, -0.2, 0.5])
-    jac = np.asarray(jax.jacfwd(points)(b0))
+    # compiled: eagerly the jacobian and each finite difference ran the morph op by op
+    jac = np.asarray(jax.jit(jax.jacfwd(points))(b0))
+    fj = jax.jit(points)
+    np.testing.assert_allclose(np.asarray(fj(b0)), np.asarray(points(b0)), rtol=0, atol=1e-14)
     h = 1e-6
     for k in range(3):
         e = np.zeros(3)
         e[k] = h
-        fd = (np.asarray(points(b0 + e)) - np.asarray(points(b0 - e))) / (2 * h)
+        fd = (np.asarray(fj(b0 + e)) - np.asarray(fj(b0 - e))) / (2 * h)
         np.testing.assert_allclose(jac[..., k], fd, atol=1e-8)
 
 
