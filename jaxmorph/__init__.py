@@ -57,7 +57,9 @@ __all__ = [
     "project_surface_grid",
     "read_iges",
     "read_mesh",
+    "read_sensitivity",
     "read_step",
+    "read_su2_sensitivity",
     "read_surface_grid",
     "write_mesh",
     "write_step",
@@ -66,7 +68,8 @@ __all__ = [
 # STEP/IGES exchange needs OpenCASCADE (OCP), slow to import and allowed only
 # in jaxmorph.io (as is meshio, for read_mesh / write_mesh): these names
 # import it on first use.
-_LAZY_IO = ("read_iges", "read_step", "write_step", "read_mesh", "write_mesh", "read_surface_grid")
+_LAZY_IO = ("read_iges", "read_step", "write_step", "read_mesh", "write_mesh", "read_surface_grid",
+            "read_su2_sensitivity", "read_sensitivity")
 
 
 def __getattr__(name: str):
