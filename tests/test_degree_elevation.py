@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from nurbs_cases import bbox_diagonal, random_curve, random_surface
+from occ_reference import occ_curve_d0, occ_surface_d0
 
 from jaxmorph.io import curve_from_occ, curve_to_occ, surface_from_occ, surface_to_occ
 from jaxmorph.nurbs import (
@@ -31,8 +32,10 @@ def test_curve_elevation_equals_occ(degree, times, rational):
     np.testing.assert_allclose(mine.control_points, ref.control_points, rtol=0, atol=1e-12 * diag)
     if rational:
         np.testing.assert_allclose(mine.weights, ref.weights, rtol=1e-12)
+    # the same geometry: the elevated curve (jaxmorph) against the input evaluated by OCC
+    # (an independent reference, and one jaxmorph kernel fewer to compile)
     t = np.linspace(*curve.domain, 1001)
-    assert np.abs(mine.evaluate(t) - curve.evaluate(t)).max() <= 1e-13 * diag
+    assert np.abs(mine.evaluate(t) - occ_curve_d0(curve_to_occ(curve), t)).max() <= 1e-13 * diag
 
 
 @pytest.mark.parametrize("degrees,times,rational", [((1, 1), (2, 2), False), ((2, 1), (1, 2), True),
@@ -53,7 +56,8 @@ def test_surface_elevation_equals_occ(degrees, times, rational):
         np.testing.assert_allclose(mine.weights, ref.weights, rtol=1e-12)
     (u0, u1), (v0, v1) = surface.domain
     u, v = np.meshgrid(np.linspace(u0, u1, 41), np.linspace(v0, v1, 37), indexing="ij")
-    assert np.abs(mine.evaluate(u, v) - surface.evaluate(u, v)).max() <= 1e-13 * diag
+    on_input = occ_surface_d0(surface_to_occ(surface), u, v).reshape(u.shape + (3,))  # OCC, as above
+    assert np.abs(mine.evaluate(u, v) - on_input).max() <= 1e-13 * diag
 
 
 def test_refinement_with_new_knots_and_degree_keeps_the_surface():
@@ -68,7 +72,8 @@ def test_refinement_with_new_knots_and_degree_keeps_the_surface():
     refined = refine_surface(surface, new_u, surface.knot_vector_v)
     u, v = np.meshgrid(np.linspace(u0, u1, 53), np.linspace(v0, v1, 29), indexing="ij")
     diag = bbox_diagonal(surface.control_points)
-    assert np.abs(refined.evaluate(u, v) - surface.evaluate(u, v)).max() <= 1e-13 * diag
+    on_input = occ_surface_d0(surface_to_occ(surface), u, v).reshape(u.shape + (3,))  # OCC, as above
+    assert np.abs(refined.evaluate(u, v) - on_input).max() <= 1e-13 * diag
     with pytest.raises(ValueError, match="lower than"):
         refinement_matrix(new_u, kv_u)  # coarser: impossible
     fewer = KnotVector(tuple(knots[:5] + knots[6:]), 3, len(knots) - 5)  # a knot dropped

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 from nurbs_cases import bbox_diagonal, random_curve, random_surface
-from occ_reference import occ_insert_knot_curve, occ_insert_knot_surface
+from occ_reference import occ_curve_d0, occ_insert_knot_curve, occ_insert_knot_surface, occ_surface_d0
 
 from jaxmorph.io import curve_to_occ, surface_to_occ
 
@@ -36,8 +36,10 @@ def test_curve_insert_knot_equals_occ(degree, dim, rational):
         np.testing.assert_allclose(refined.weights, weights, rtol=1e-13)
     else:
         assert refined.weights is None
+    # the same geometry: the refined curve (jaxmorph) against the input (OCC; compiling
+    # jaxmorph's evaluation of the input too cost as much as the rest of the test)
     t = np.linspace(lo, hi, 2001)
-    assert np.max(np.abs(refined.evaluate(t) - curve.evaluate(t))) <= 1e-13 * diag
+    assert np.max(np.abs(refined.evaluate(t) - occ_curve_d0(curve_to_occ(curve), t))) <= 1e-13 * diag
 
 
 def test_curve_insert_existing_knot_raises_multiplicity():
@@ -78,7 +80,8 @@ def test_surface_insert_knot_equals_occ(direction, rational):
     if rational:
         np.testing.assert_allclose(refined.weights, weights, rtol=1e-13)
     uu, vv = np.meshgrid(np.linspace(u0, u1, 41), np.linspace(v0, v1, 37), indexing="ij")
-    assert np.max(np.abs(refined.evaluate(uu, vv) - surf.evaluate(uu, vv))) <= 1e-13 * diag
+    on_input = occ_surface_d0(surface_to_occ(surf), uu, vv).reshape(uu.shape + (3,))  # OCC, as above
+    assert np.max(np.abs(refined.evaluate(uu, vv) - on_input)) <= 1e-13 * diag
 
 
 def test_insert_knot_is_differentiable_in_control_points():
