@@ -27,6 +27,13 @@ def surface():
     return random_surface(np.random.default_rng(23), 3, 2, rational=True, nu=6, nv=5)
 
 
+# Sample counts shared by the tests: jaxmorph's kernels (and their jacfwd/vmap transforms) are
+# compiled per input shape, so tests that use the same count on the same curve or surface reuse
+# the compiled code instead of compiling it again.
+N_CURVE = 25
+N_SURFACE = 20
+
+
 def _interior(lo, hi, count, rng):
     return np.sort(rng.uniform(lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo), count))
 
@@ -45,7 +52,7 @@ def test_curve_parameter_derivative(which, request):
     curve = request.getfixturevalue(which)
     rng = np.random.default_rng(1)
     lo, hi = curve.domain
-    u = _interior(lo, hi, 25, rng)
+    u = _interior(lo, hi, N_CURVE, rng)
     analytic = np.asarray(curve.derivatives(u, 1)[:, 1])
     # jacfwd of a scalar-parameter evaluation, vmapped over the samples
     auto = np.asarray(jax.vmap(jax.jacfwd(curve.evaluate))(jnp.asarray(u)))
@@ -62,7 +69,7 @@ def test_curve_parameter_derivative(which, request):
 def test_surface_parameter_derivatives(surface):
     rng = np.random.default_rng(2)
     (u0, u1), (v0, v1) = surface.domain
-    u, v = _interior(u0, u1, 20, rng), _interior(v0, v1, 20, rng)
+    u, v = _interior(u0, u1, N_SURFACE, rng), _interior(v0, v1, N_SURFACE, rng)
     d = np.asarray(surface.derivatives(u, v, 1))
     ju = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, argnums=0))(u, v))
     jv = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, argnums=1))(u, v))
@@ -82,7 +89,7 @@ def test_surface_parameter_derivatives(surface):
 def test_normal_is_unit_and_orthogonal(surface):
     rng = np.random.default_rng(3)
     (u0, u1), (v0, v1) = surface.domain
-    u, v = _interior(u0, u1, 30, rng), _interior(v0, v1, 30, rng)
+    u, v = _interior(u0, u1, N_SURFACE, rng), _interior(v0, v1, N_SURFACE, rng)
     n = np.asarray(surface.normal(u, v))
     d = np.asarray(surface.derivatives(u, v, 1))
     np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-13)
@@ -108,7 +115,7 @@ def test_control_point_jacobian_is_the_basis(curve2):
 def test_rational_surface_gradients_match_finite_differences(surface):
     rng = np.random.default_rng(4)
     (u0, u1), (v0, v1) = surface.domain
-    u, v = _interior(u0, u1, 9, rng), _interior(v0, v1, 9, rng)
+    u, v = _interior(u0, u1, N_SURFACE, rng), _interior(v0, v1, N_SURFACE, rng)
     P, W = surface.control_points, surface.weights
     args = (surface.knots_u, surface.knots_v, surface.degree_u, surface.degree_v)
 
@@ -130,7 +137,7 @@ def test_rational_surface_gradients_match_finite_differences(surface):
 
 
 def test_jacfwd_through_curve_weights(curve3):
-    u = np.linspace(*curve3.domain, 11)
+    u = np.linspace(*curve3.domain, N_CURVE)
 
     def f(w):
         return NurbsCurve(curve3.control_points, curve3.knots, curve3.degree, w).evaluate(u)
@@ -150,7 +157,7 @@ def test_jacfwd_through_curve_weights(curve3):
 
 
 def test_curve_methods_eager_jit_vmap(curve3):
-    u = np.linspace(*curve3.domain, 7)
+    u = np.linspace(*curve3.domain, N_CURVE)
     eager = curve3.evaluate(u)
     jitted = jax.jit(lambda c, t: c.evaluate(t))(curve3, u)
     mapped = jax.vmap(curve3.evaluate)(jnp.asarray(u))
@@ -179,7 +186,7 @@ def test_curve_methods_eager_jit_vmap(curve3):
 def test_surface_methods_eager_jit_vmap(surface):
     rng = np.random.default_rng(5)
     (u0, u1), (v0, v1) = surface.domain
-    u, v = _interior(u0, u1, 6, rng), _interior(v0, v1, 6, rng)
+    u, v = _interior(u0, u1, N_SURFACE, rng), _interior(v0, v1, N_SURFACE, rng)
     eager = surface.evaluate(u, v)
     np.testing.assert_array_equal(jax.jit(lambda s, a, b: s.evaluate(a, b))(surface, u, v), eager)
     np.testing.assert_allclose(jax.vmap(surface.evaluate)(u, v), eager, atol=1e-15)
@@ -255,35 +262,6 @@ def test_parameters_outside_domain_are_clamped(curve3, surface):
     np.testing.assert_array_equal(surface.evaluate(u0 - 1.0, v1 + 1.0), surface.evaluate(u0, v1))
 
 
-def test_both_surface_kernels_agree_under_autodiff(surface, monkeypatch):
-    """The power-form kernel (large batches) and Cox-de Boor (small ones) agree,
-    also in jacfwd with respect to parameters, control points and weights."""
-    from jaxmorph.nurbs import _eval
-
-    rng = np.random.default_rng(6)
-    (u0, u1), (v0, v1) = surface.domain
-    u, v = _interior(u0, u1, 16, rng), _interior(v0, v1, 16, rng)
-    args = (surface.knots_u, surface.knots_v, surface.degree_u, surface.degree_v)
-
-    def f(points, weights, a, b):
-        return NurbsSurface(points, *args, weights).derivatives(a, b, 2)
-
-    results = []
-    for forced in (False, True):
-        monkeypatch.setattr(_eval, "POWER_FORM", forced)
-        _eval.surface_derivatives.clear_cache()
-        value = f(surface.control_points, surface.weights, u, v)
-        jacs = jax.jacfwd(lambda p, w, a, b: f(p, w, a, b)[:, :2, :2], argnums=(0, 1, 2, 3))(
-            surface.control_points, surface.weights, jnp.asarray(u), jnp.asarray(v))
-        results.append((value, jacs))
-    _eval.surface_derivatives.clear_cache()
-    (v0_, j0), (v1_, j1) = results
-    scale = np.abs(np.asarray(v0_)).max()
-    np.testing.assert_allclose(v1_, v0_, atol=1e-12 * scale)
-    for a, b in zip(j0, j1):
-        np.testing.assert_allclose(b, a, atol=1e-11 * max(1.0, np.abs(np.asarray(a)).max()))
-
-
 def test_clamped_eager_jit_vmap():
     from nurbs_cases import random_knots
 
@@ -312,18 +290,54 @@ def test_parameter_derivative_at_domain_ends_and_knots(curve3, surface):
     """jacfwd/jacrev at the domain ends and at knots equal the analytic (one-sided) derivative."""
     lo, hi = curve3.domain
     knots = [k for k in sorted(set(curve3.knots)) if lo <= k <= hi]
-    u = jnp.asarray(knots)
+    # every knot (ends included), then span interiors up to the shared sample count
+    u = jnp.asarray(knots + list(np.linspace(lo, hi, N_CURVE - len(knots) + 2)[1:-1]))
     analytic = np.asarray(curve3.derivatives(u, 1)[:, 1])
     fwd = np.asarray(jax.vmap(jax.jacfwd(curve3.evaluate))(u))
     rev = np.asarray(jax.vmap(jax.jacrev(curve3.evaluate))(u))
-    scale = np.abs(analytic).max()
+    scale = np.abs(analytic[:len(knots)]).max()  # the scale of the knots alone, as without the fill
     assert np.abs(fwd - analytic).max() <= 1e-12 * scale
     assert np.abs(rev - analytic).max() <= 1e-12 * scale
     (u0, u1), (v0, v1) = surface.domain
-    a = jnp.array([u0, u1, u0, u1])
-    b = jnp.array([v0, v0, v1, v1])
+    # the four corners and four points on each side of the domain (N_SURFACE in all)
+    s = np.linspace(0.2, 0.8, (N_SURFACE - 4) // 4)
+    su, sv = u0 + s * (u1 - u0), v0 + s * (v1 - v0)
+    a = jnp.asarray(np.concatenate([[u0, u1, u0, u1], su, su, np.full_like(sv, u0), np.full_like(sv, u1)]))
+    b = jnp.asarray(np.concatenate([[v0, v0, v1, v1], np.full_like(su, v0), np.full_like(su, v1), sv, sv]))
     d = np.asarray(surface.derivatives(a, b, 1))
     ju = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, 0))(a, b))
     jv = np.asarray(jax.vmap(jax.jacfwd(surface.evaluate, 1))(a, b))
-    assert np.abs(ju - d[:, 1, 0]).max() <= 1e-12 * np.abs(d[:, 1, 0]).max()
-    assert np.abs(jv - d[:, 0, 1]).max() <= 1e-12 * np.abs(d[:, 0, 1]).max()
+    # scales of the corners alone, as before the sides were added
+    assert np.abs(ju - d[:, 1, 0]).max() <= 1e-12 * np.abs(d[:4, 1, 0]).max()
+    assert np.abs(jv - d[:, 0, 1]).max() <= 1e-12 * np.abs(d[:4, 0, 1]).max()
+
+
+# Last in the file: it clears the compiled surface kernels (the kernel is chosen at trace time),
+# which the tests above share.
+def test_both_surface_kernels_agree_under_autodiff(surface, monkeypatch):
+    """The power-form kernel (large batches) and Cox-de Boor (small ones) agree,
+    also in jacfwd with respect to parameters, control points and weights."""
+    from jaxmorph.nurbs import _eval
+
+    rng = np.random.default_rng(6)
+    (u0, u1), (v0, v1) = surface.domain
+    u, v = _interior(u0, u1, 16, rng), _interior(v0, v1, 16, rng)
+    args = (surface.knots_u, surface.knots_v, surface.degree_u, surface.degree_v)
+
+    def f(points, weights, a, b):
+        return NurbsSurface(points, *args, weights).derivatives(a, b, 2)
+
+    results = []
+    for forced in (False, True):
+        monkeypatch.setattr(_eval, "POWER_FORM", forced)
+        _eval.surface_derivatives.clear_cache()
+        value = f(surface.control_points, surface.weights, u, v)
+        jacs = jax.jacfwd(lambda p, w, a, b: f(p, w, a, b)[:, :2, :2], argnums=(0, 1, 2, 3))(
+            surface.control_points, surface.weights, jnp.asarray(u), jnp.asarray(v))
+        results.append((value, jacs))
+    _eval.surface_derivatives.clear_cache()
+    (v0_, j0), (v1_, j1) = results
+    scale = np.abs(np.asarray(v0_)).max()
+    np.testing.assert_allclose(v1_, v0_, atol=1e-12 * scale)
+    for a, b in zip(j0, j1):
+        np.testing.assert_allclose(b, a, atol=1e-11 * max(1.0, np.abs(np.asarray(a)).max()))
