@@ -604,9 +604,14 @@ def test_written_files_get_ordinary_permissions(originals, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("name", [m for m in MODELS if m != "lofted_wing"])
 def test_round_trip_keeps_continuity(originals, round_trips, name):
-    """continuity() on every model, before and after the STEP round trip."""
+    """continuity() on every model, before and after the STEP round trip.
+
+    Not on the lofted wing: its skin, trailing-edge strip and tip cap, and the
+    edges between them, are in the wing-body too (continuity runs op by op:
+    seconds per model).
+    """
     _, brep = originals[name]
     _, _, again = round_trips[name]
     before, after = jaxmorph.continuity(brep), jaxmorph.continuity(again)
