@@ -40,7 +40,6 @@ import grid_cases  # noqa: E402
 import jaxmorph as jm  # noqa: E402
 from jaxmorph.design import Parameterization  # noqa: E402
 
-
 CLOCK = time.perf_counter
 
 
@@ -82,6 +81,25 @@ def _design(brep, n_local: int, seed: int = 0):
     return jm.DesignSpace(steps, dofs)
 
 
+def _measure(param, b, g, repeats: int):
+    """Compile times, then steady times of one evaluation, gradient, jacobian and central FD."""
+    compile_s = {}
+    for name, fn in (("eval", lambda: param.surface_nodes(b)),
+                     ("grad", lambda: param.gradient(b, g)),
+                     ("jac", lambda: param.jacobian(b))):
+        print(f"  compiling {name} ...", flush=True)
+        t = time.perf_counter()
+        fn().block_until_ready()
+        compile_s[name] = time.perf_counter() - t
+    t_eval = _timed(lambda: param.surface_nodes(b), repeats)
+    t_grad = _timed(lambda: param.gradient(b, g), repeats)
+    t_jac = _timed(lambda: param.jacobian(b), repeats)
+    # central differences: 2 evaluations per DoF, timed on 4 DoFs and scaled
+    t_fd = _timed(lambda: [param.surface_nodes(b + 1e-4 * e).block_until_ready()
+                           for e in np.eye(param.size)[:4] for _ in (0, 1)], 1) * param.size / 4
+    return compile_s, t_eval, t_grad, t_jac, t_fd
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=float, default=None,
@@ -111,21 +129,7 @@ def main(argv=None) -> None:
         setup = time.perf_counter() - t
         b = rng.uniform(-1.0, 1.0, param.size)
         g = rng.normal(size=mesh.nodes.shape)
-        compile_s = {}
-        for name, fn in (("eval", lambda: param.surface_nodes(b)),
-                         ("grad", lambda: param.gradient(b, g)),
-                         ("jac", lambda: param.jacobian(b))):
-            print(f"  compiling {name} ...", flush=True)
-            t = time.perf_counter()
-            out = fn()
-            out.block_until_ready()
-            compile_s[name] = time.perf_counter() - t
-        t_eval = _timed(lambda: param.surface_nodes(b), args.repeats)
-        t_grad = _timed(lambda: param.gradient(b, g), args.repeats)
-        t_jac = _timed(lambda: param.jacobian(b), args.repeats)
-        # central differences: 2 evaluations per DoF, timed as such
-        t_fd = _timed(lambda: [param.surface_nodes(b + 1e-4 * e).block_until_ready()
-                               for e in np.eye(param.size)[:4] for _ in (0, 1)], 1) * param.size / 4
+        compile_s, t_eval, t_grad, t_jac, t_fd = _measure(param, b, g, args.repeats)
         gap = jm.continuity(param.brep(b)).max_g0_relative
         rows.append((param.size, setup, compile_s, t_eval, t_grad, t_jac, t_fd, gap))
         print(f"\n{param}: set-up {setup:.1f} s, compile eval/grad/jac "
