@@ -79,8 +79,6 @@ import argparse
 import hashlib
 import itertools
 import json
-import os
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -94,7 +92,7 @@ import numpy as np
 import jaxmorph as jm
 from jaxmorph.design import Parameterization, parametric_effectiveness
 from jaxmorph.grid import project_curve_grid
-from jaxmorph.io import read_mesh, read_su2_sensitivity, read_surface_grid, wall_normals
+from jaxmorph.io import atomic_output, read_mesh, read_su2_sensitivity, read_surface_grid, wall_normals
 from jaxmorph.nurbs import NurbsCurve, fit_curve
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -250,17 +248,9 @@ def _subset_range(J_all: np.ndarray, g, lengths, n_side: int, interior: int = 8)
 
 
 def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` into a temporary file next to ``path``, then rename it onto ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    """``write(tmp)`` into a temporary file next to ``path``, renamed onto it on success."""
+    with atomic_output(Path(path)) as tmp:
         write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _sha256(path: Path) -> str:

@@ -80,7 +80,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -94,7 +93,7 @@ from scipy.optimize import minimize
 import jaxmorph as jm
 from jaxmorph.design import Parameterization, area, check_gradient, thickness
 from jaxmorph.grid import project_curve_grid
-from jaxmorph.io import read_surface_grid
+from jaxmorph.io import atomic_output, read_surface_grid
 from jaxmorph.nurbs import fit_curve
 
 jax.config.update("jax_enable_x64", True)
@@ -246,17 +245,9 @@ def _phase(problem: Problem, b_start: np.ndarray, free: np.ndarray, constraint_f
 
 
 def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` into a temporary file next to ``path``, then rename it onto ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    """``write(tmp)`` into a temporary file next to ``path``, renamed onto it on success."""
+    with atomic_output(Path(path)) as tmp:
         write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def plot(path: Path, problem: Problem, phases: list[dict], designs: list[np.ndarray]) -> None:

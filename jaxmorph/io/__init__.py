@@ -12,6 +12,7 @@ from ._brep_occ import brep_from_occ as brep_from_occ
 from ._brep_occ import brep_to_occ as brep_to_occ
 from ._check import StepCheck as StepCheck
 from ._check import check_step as check_step
+from ._files import atomic_output as atomic_output
 from ._mesh import Mesh as Mesh
 from ._mesh import read_mesh as read_mesh
 from ._mesh import write_mesh as write_mesh
