@@ -84,13 +84,14 @@ def test_jacfwd_through_morph_brep_matches_finite_differences(case, grid):
 
     b = jnp.asarray(np.random.default_rng(0).normal(size=9) * 0.05)
     x = f(b)
-    jitted = jax.jit(f)
-    np.testing.assert_allclose(np.asarray(jitted(b)), np.asarray(x), rtol=0, atol=1e-14)
-    # jacfwd compiled (eager jacfwd ran op by op: 3x slower), every column against central
-    # differences of the (eager-checked) jitted update
-    jac = np.asarray(jax.jit(jax.jacfwd(f))(b))
+    # one compiled program for the nodes and their jacfwd (eager jacfwd ran op by op, 3x slower);
+    # its nodes match the eager ones, and the central differences, every column, evaluate it
+    run = jax.jit(jax.jacfwd(lambda b: (f(b),) * 2, has_aux=True))
+    jac, jitted = run(b)
+    np.testing.assert_allclose(np.asarray(jitted), np.asarray(x), rtol=0, atol=1e-14)
+    jac = np.asarray(jac)
     h = 1e-6
-    fd = np.stack([(np.asarray(jitted(b + h * e)) - np.asarray(jitted(b - h * e))) / (2 * h)
+    fd = np.stack([(np.asarray(run(b + h * e)[1]) - np.asarray(run(b - h * e)[1])) / (2 * h)
                    for e in jnp.eye(9)], axis=-1)
     assert np.abs(jac).max() > 0.1
     np.testing.assert_allclose(jac, fd, atol=1e-8)
@@ -275,10 +276,12 @@ def test_jacfwd_through_the_adaptation(case, grid, rotated):
     def f(s):
         return grid.update(blend(s), adapt=[0])[grid.face == 0]
 
+    # one compiled program for the nodes and their jacfwd; the differences evaluate its nodes
+    run = jax.jit(jax.jacfwd(lambda s: (f(s),) * 2, has_aux=True))
     s = jnp.asarray(0.6)
-    jac = np.asarray(jax.jacfwd(f)(s))
+    jac = np.asarray(run(s)[0])
     h = 1e-5
-    fd = (np.asarray(f(s + h)) - np.asarray(f(s - h))) / (2 * h)
+    fd = (np.asarray(run(s + h)[1]) - np.asarray(run(s - h)[1])) / (2 * h)
     assert np.abs(jac).max() > 1e-3
     np.testing.assert_allclose(jac, fd, atol=1e-7)
 
