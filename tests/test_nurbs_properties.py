@@ -101,7 +101,8 @@ def test_surface_affine_invariance_and_corner_interpolation(kvu, kvv, seed):
     v = rng.uniform(kv[0], kv[-1], 30)
     with jax.disable_jit():
         lhs = np.asarray(moved.evaluate(u, v))
-        rhs = np.asarray(s.evaluate(u, v)) @ A.T + t
-        corners = np.asarray(s.evaluate(np.array([ku[0], ku[-1]]), np.array([kv[0], kv[-1]])))
+        # the two corners in the same call (op by op, a call costs its op count, not its size)
+        on_s = np.asarray(s.evaluate(np.r_[u, ku[0], ku[-1]], np.r_[v, kv[0], kv[-1]]))
+    rhs, corners = on_s[:-2] @ A.T + t, on_s[-2:]
     np.testing.assert_allclose(lhs, rhs, atol=1e-12 * (1 + np.abs(rhs).max()), rtol=0)
     np.testing.assert_allclose(corners, [P[0, 0], P[-1, -1]], atol=1e-13 * (1 + np.abs(P).max()))
