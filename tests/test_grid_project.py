@@ -12,6 +12,7 @@ from __future__ import annotations
 import grid_cases
 import numpy as np
 import pytest
+from occ_reference import occ_curve_d0, occ_surface_d0
 from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
 from OCP.gp import gp_Pnt
 from scipy.optimize import minimize
@@ -20,7 +21,7 @@ import jaxmorph as jm
 from jaxmorph.brep import BRep, Face
 from jaxmorph.grid import ProjectedGrid, ProjectionError, brep_hash, project_surface_grid
 from jaxmorph.grid._trim import face_polygon, inside
-from jaxmorph.io import surface_to_occ
+from jaxmorph.io import curve_to_occ, surface_to_occ
 
 TOL = 1e-9  # relative to the bounding-box diagonal
 
@@ -54,12 +55,14 @@ def test_nodes_on_edges_and_corners_get_all_their_faces(case, grid):
     on_curve = np.flatnonzero(mesh.dim == 1)
     seam = next(i for i, e in enumerate(brep.edges) if e.is_seam)
     vertices = np.asarray(brep.vertices)
+    # 2001 points on each edge curve, sampled once by OCC (not once per node, and no kernel to
+    # compile per edge)
+    samples = [None if e.curve is None else occ_curve_d0(curve_to_occ(e.curve), np.linspace(*e.range, 2001))
+               for e in brep.edges]
     for i in on_curve:
         faces = {f for f, _, _ in grid.pairs(i)}
         # the faces of the nearest edge, found independently from the edge curves
-        d = [np.inf if e.curve is None else
-             np.min(np.linalg.norm(np.asarray(e.curve.evaluate(np.linspace(*e.range, 2001)))
-                                   - mesh.nodes[i], axis=1)) for e in brep.edges]
+        d = [np.inf if c is None else np.min(np.linalg.norm(c - mesh.nodes[i], axis=1)) for c in samples]
         edge = int(np.argmin(d))
         assert faces == set(brep.edges[edge].faces), (i, edge, faces)
         assert (grid.n_faces[i] == 1) == (edge == seam)
@@ -75,23 +78,26 @@ def test_feet_match_occ(case, grid):
     diag = float(brep.diagonal())
     rng = np.random.default_rng(0)
     nodes = rng.choice(np.flatnonzero(mesh.dim == 2), 300, replace=False)
-    occ = []
+    occ, surfaces = [], []
     for face in brep.faces:
         s = surface_to_occ(face.surface)
         proj = GeomAPI_ProjectPointOnSurf()
         proj.Init(s, *s.Bounds())
         occ.append(proj)
-    for i in nodes:
-        f = int(grid.face[i])
-        proj = occ[f]
+        surfaces.append(s)
+    occ_uv = np.empty((nodes.size, 2))
+    for k, i in enumerate(nodes):
+        proj = occ[int(grid.face[i])]
         proj.Perform(gp_Pnt(*mesh.nodes[i]))
         assert proj.NbPoints() > 0
-        u, v = proj.LowerDistanceParameters()
+        occ_uv[k] = proj.LowerDistanceParameters()
         assert abs(grid.residual[i] * diag - proj.LowerDistance()) <= 1e-12 * diag
-        s = brep.faces[f].surface
-        ours = np.asarray(s.evaluate(grid.u[i], grid.v[i]))
-        theirs = np.asarray(s.evaluate(u, v))
-        assert np.linalg.norm(ours - theirs) <= 1e-9 * diag
+    # the two feet, evaluated on the face by OCC
+    for f, s in enumerate(surfaces):
+        on = grid.face[nodes] == f
+        ours = occ_surface_d0(s, grid.u[nodes[on]], grid.v[nodes[on]])
+        theirs = occ_surface_d0(s, occ_uv[on, 0], occ_uv[on, 1])
+        assert np.all(np.linalg.norm(ours - theirs, axis=1) <= 1e-9 * diag), f
 
 
 def _patch_brep(seed: int = 3) -> BRep:
