@@ -21,7 +21,7 @@ import equinox as eqx
 import models
 import numpy as np
 import pytest
-from occ_reference import occ_surface_d0
+from occ_reference import occ_curve_d0, occ_surface_d0
 from OCP.BRep import BRep_Tool
 from OCP.BRepBuilderAPI import BRepBuilderAPI_Copy, BRepBuilderAPI_MakeEdge
 from OCP.BRepCheck import BRepCheck_Analyzer
@@ -228,8 +228,8 @@ def test_import_numbering_and_conventions(originals, name):
             assert brep.coedge(ref).edge == e
         if edge.is_seam:  # one use of each orientation
             assert sorted(brep.coedge(r).reversed for r in edge.coedges) == [False, True]
-        if not edge.degenerate:
-            ends = np.asarray(edge.curve.evaluate(np.array(edge.range)))
+        if not edge.degenerate:  # ends by OCC, as the points along the edges above
+            ends = occ_curve_d0(curve_to_occ(edge.curve), np.array(edge.range))
             assert np.abs(ends - vertices[list(edge.vertices)]).max() <= 1e-6 * diag
     in_shells = {f for s in brep.shells for f in s.faces}
     assert sorted(in_shells | set(brep.free_faces)) == list(range(len(brep.faces)))
