@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from occ_reference import occ_curve_d0
 from OCP.Geom2dAPI import Geom2dAPI_ProjectPointOnCurve
 from OCP.gp import gp_Pnt2d
 
@@ -67,7 +68,7 @@ def _morphed(curves, b):
 def _occ_distance(curves, x) -> np.ndarray:
     """Distance of each point to the nearest curve: OCC perpendicular feet and the curve ends."""
     occ = [curve_to_occ(c) for c in curves]
-    ends = np.concatenate([np.asarray(c.evaluate(jnp.asarray(c.domain))) for c in curves])
+    ends = np.concatenate([occ_curve_d0(o, c.domain) for o, c in zip(occ, curves)])
     out = np.empty(x.shape[0])
     for i, p in enumerate(x):
         best = float(np.min(np.linalg.norm(ends - p, axis=1)))
