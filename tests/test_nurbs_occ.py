@@ -38,8 +38,11 @@ SURFACE_CASES = [
     (1, 1, True), (1, 4, False), (2, 3, True), (3, 5, False),
     (4, 2, True), (5, 1, True), (2, 2, False),
 ]
-CURVE_CASES = [(p, dim, rational) for p in range(1, 10) for dim, rational in
-               [(3, True), (2, p % 2 == 0)]]
+# Degrees 1-9, one case each (each case compiles its own kernels), 3-D and 2-D alternating;
+# each dimension has rational and polynomial cases at low and high degree, and degree 1 is
+# tested both polynomial (C'' = 0) and rational (C'' from the weights only).
+CURVE_CASES = [(1, 3, False), (1, 2, True), (2, 2, True), (3, 3, True), (4, 2, False),
+               (5, 3, False), (6, 2, True), (7, 3, True), (8, 2, False), (9, 3, True)]
 
 
 @pytest.fixture(params=[False, True], ids=["cox-de-boor", "power-form"])
