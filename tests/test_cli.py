@@ -17,15 +17,18 @@ DATA = Path(__file__).parent / "data"
 
 
 def test_info_on_real_files(capsys):
-    assert main(["info", str(DATA / "ubend2.stp")]) == 0
+    # continuity on the wing's two seams (it runs op by op: the U-bend's 12 edges took 7 s more;
+    # test_step checks continuity() on the U-bend itself)
+    assert main(["info", str(DATA / "simple_wing.stp")]) == 0
+    out = capsys.readouterr().out
+    assert "unit: ft" in out
+    assert "continuity over 2 shared edges: max G0 gap" in out
+    assert main(["info", str(DATA / "ubend2.stp"), "--no-continuity"]) == 0
     out = capsys.readouterr().out
     assert "faces: 4   edges: 12   vertices: 8" in out
     assert "unit: mm" in out
     assert "8x3" in out  # degree 8 x 3 B-spline faces
-    assert "max G0 gap" in out
-    assert main(["info", str(DATA / "simple_wing.stp"), "--no-continuity"]) == 0
-    out = capsys.readouterr().out
-    assert "unit: ft" in out and "max G0 gap" not in out
+    assert "max G0 gap" not in out
 
 
 def test_info_errors_name_the_file(tmp_path, capsys):
