@@ -800,16 +800,22 @@ class _HostTarget:
     def _expand(self, a, x):
         return a.reshape((a.shape[0],) + (1,) * (x.ndim - 2) + (3,))
 
-    def project(self, x: np.ndarray) -> np.ndarray:
-        """``x (T, ..., 3)`` -> ``(T, ..., 3)``."""
-        if self.kind == "points":
-            return np.broadcast_to(self._expand(self.arrays[0], x), x.shape)
-        a, d, r, h = self.arrays
+    def _frame(self, x: np.ndarray):
+        """Cylinder coordinates of ``x``: axial ``t``, radius ``rho`` and the unit radial direction."""
+        a, d = self.arrays[0], self.arrays[1]
         y = x - a
         t = y @ d
         radial = y - t[..., None] * d
         rho = np.linalg.norm(radial, axis=-1)
         e = np.where(rho[..., None] > 0, radial / np.where(rho > 0, rho, 1.0)[..., None], 0.0)
+        return t, rho, e
+
+    def project(self, x: np.ndarray) -> np.ndarray:
+        """``x (T, ..., 3)`` -> ``(T, ..., 3)``."""
+        if self.kind == "points":
+            return np.broadcast_to(self._expand(self.arrays[0], x), x.shape)
+        a, d, r, h = self.arrays
+        t, rho, e = self._frame(x)
         return a + np.clip(t, 0.0, h)[..., None] * d + np.minimum(rho, r)[..., None] * e
 
     def q(self, x: np.ndarray) -> np.ndarray:
@@ -818,11 +824,7 @@ class _HostTarget:
         if self.kind == "points":
             return np.broadcast_to(eye, x.shape + (3,))
         a, d, r, h = self.arrays
-        y = x - a
-        t = y @ d
-        radial = y - t[..., None] * d
-        rho = np.linalg.norm(radial, axis=-1)
-        e = np.where(rho[..., None] > 0, radial / np.where(rho > 0, rho, 1.0)[..., None], 0.0)
+        t, rho, e = self._frame(x)
         dd = np.outer(d, d)
         ee = e[..., :, None] * e[..., None, :]
         along = ((t > 0) & (t < h))[..., None, None] * dd
