@@ -37,8 +37,8 @@ import jax.numpy as jnp
 import models
 import numpy as np
 
-__all__ = ["SurfaceMesh", "gmsh_surface_mesh", "rotated_wing", "wing_body_case", "wing_body_grid",
-           "wing_body_step"]
+__all__ = ["SurfaceMesh", "gmsh_surface_mesh", "rae2822_airfoil", "rotated_wing", "wing_body_case",
+           "wing_body_grid", "wing_body_step"]
 
 _TMP = None
 
@@ -236,3 +236,27 @@ def rotated_wing(brep, angle_deg: float, body: int = 0):
                           (tuple(faces), tuple(edges), jnp.asarray(vertices)))
     assert isinstance(morphed, jm.BRep)
     return morphed, rot, fit_error
+
+
+@functools.lru_cache(maxsize=1)
+def rae2822_airfoil():
+    """``(upper, lower, grid)``: tests/data/rae2822.dat fitted by two cubic NURBS curves (10 control
+    points per side, vertical tangent at the leading edge) and the AIRFOIL marker nodes of the SU2
+    RANS mesh projected onto them (a `ProjectedCurveGrid`; the mesh's airfoil lies up to 1.7e-3
+    chord off the fit, so the projection warns instead of failing)."""
+    import warnings
+
+    from jaxmorph.grid import project_curve_grid
+    from jaxmorph.io import read_surface_grid
+    from jaxmorph.nurbs import fit_curve
+
+    data = Path(__file__).parent / "data"
+    d = np.loadtxt(data / "rae2822.dat", skiprows=1)
+    le = int(np.argmin(d[:, 0]))
+    upper = fit_curve(d[:le + 1][::-1], 10, 3, start_tangent=(0.0, 1.0)).curve
+    lower = fit_curve(d[le:], 10, 3, start_tangent=(0.0, -1.0)).curve
+    marker = read_surface_grid(data / "mesh_RAE2822_turb.su2", marker="AIRFOIL")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        grid = project_curve_grid([upper, lower], marker.points, on_error="warn")
+    return upper, lower, grid

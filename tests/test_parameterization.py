@@ -21,7 +21,6 @@ reference model itself at b = 0.
 from __future__ import annotations
 
 import sys
-import warnings
 from pathlib import Path
 
 import grid_cases
@@ -31,9 +30,7 @@ import pytest
 
 import jaxmorph as jm
 from jaxmorph.design import Parameterization, check_gradient
-from jaxmorph.grid import project_curve_grid
-from jaxmorph.io import read_mesh, read_surface_grid
-from jaxmorph.nurbs import fit_curve
+from jaxmorph.io import read_mesh
 from jaxmorph.volume import VolumeDeformer
 
 DATA = Path(__file__).parent / "data"
@@ -58,14 +55,7 @@ class Model:
 
 
 def _rae2822():
-    d = np.loadtxt(DATA / "rae2822.dat", skiprows=1)
-    le = int(np.argmin(d[:, 0]))
-    upper = fit_curve(d[:le + 1][::-1], 10, 3, start_tangent=(0.0, 1.0)).curve
-    lower = fit_curve(d[le:], 10, 3, start_tangent=(0.0, -1.0)).curve
-    marker = read_surface_grid(DATA / "mesh_RAE2822_turb.su2", marker="AIRFOIL")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the mesh's airfoil is 1.7e-3 chord off the fit
-        grid = project_curve_grid([upper, lower], marker.points, on_error="warn")
+    upper, lower, grid = grid_cases.rae2822_airfoil()
     handles = [[0.25, 0.15], [0.75, 0.12], [0.25, -0.15], [0.75, -0.12]]
     step = jm.MorphStep(handles, "inverse_multiquadric", 1.0, fixed=[[0.0, 0.0], [1.0, 0.0]])
     design = jm.DesignSpace([step], [jm.Dof(0, k, "y", 0.01) for k in range(4)])

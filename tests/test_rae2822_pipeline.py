@@ -15,15 +15,14 @@ wall displacement includes that snap onto the NURBS.
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
+import grid_cases
 import numpy as np
 import pytest
 
-from jaxmorph.grid import project_curve_grid
 from jaxmorph.io import read_mesh, read_surface_grid, write_mesh
-from jaxmorph.nurbs import NurbsCurve, fit_curve
+from jaxmorph.nurbs import NurbsCurve
 from jaxmorph.volume import VolumeDeformer, deform_mesh
 
 DATA = Path(__file__).parent / "data"
@@ -31,14 +30,8 @@ DATA = Path(__file__).parent / "data"
 
 @pytest.fixture(scope="module")
 def case():
-    d = np.loadtxt(DATA / "rae2822.dat", skiprows=1)
-    le = int(np.argmin(d[:, 0]))
-    upper = fit_curve(d[:le + 1][::-1], 10, 3, start_tangent=(0.0, 1.0)).curve
-    lower = fit_curve(d[le:], 10, 3, start_tangent=(0.0, -1.0)).curve
+    upper, lower, grid = grid_cases.rae2822_airfoil()  # the mesh's nodes are 1.7e-3 chord off the fit
     marker = read_surface_grid(DATA / "mesh_RAE2822_turb.su2", marker="AIRFOIL")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the mesh's nodes are 1.7e-3 chord off the fit (see above)
-        grid = project_curve_grid([upper, lower], marker.points, on_error="warn")
     mesh = read_mesh(DATA / "mesh_RAE2822_turb.su2")
     wall, far = mesh.marker_nodes("AIRFOIL"), mesh.marker_nodes("FARFIELD")
     assert np.array_equal(wall, marker.node_ids)

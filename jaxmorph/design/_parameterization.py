@@ -291,18 +291,26 @@ class Parameterization:
         if callable(output):
             return jnp.asarray(output(model))
         if output == "control_points":
-            if self.is_curves:
-                return jnp.concatenate([c.control_points for c in model], axis=0)
-            return jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in model.faces], axis=0)
+            return self._control_points(model)
         grid = self.surface_grid
         if grid is None:
             raise ValueError(f"output {output!r} needs a surface grid (Parameterization(surface_grid=...))")
-        nodes = grid.update(model) if self.is_curves else grid.update(model, adapt=self._adapt)
+        nodes = self._nodes(model)
         if output == "surface_nodes":
             return nodes
         if stages.volume is None:
             raise ValueError("output 'volume_nodes' needs a volume deformer (Parameterization(volume=...))")
         return stages.volume(nodes - jnp.asarray(grid.nodes))
+
+    def _control_points(self, model) -> Array:
+        if self.is_curves:
+            return jnp.concatenate([c.control_points for c in model], axis=0)
+        return jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in model.faces], axis=0)
+
+    def _nodes(self, model) -> Array:
+        """The surface grid on the morphed model (faces re-trimmed by `Retrim` are adapted)."""
+        grid = self.surface_grid
+        return grid.update(model) if self.is_curves else grid.update(model, adapt=self._adapt)
 
     def _check_output(self, output):
         if callable(output):
@@ -368,8 +376,7 @@ class Parameterization:
                 model = self._model(stages, x)
                 if self.surface_grid is None:
                     return model, None
-                grid = self.surface_grid
-                return model, grid.update(model) if self.is_curves else grid.update(model, adapt=self._adapt)
+                return model, self._nodes(model)
             fn = self._compiled[("forward", None)] = eqx.filter_jit(forward)
         return fn(self._stages, b)
 
@@ -386,9 +393,7 @@ class Parameterization:
         if output == "surface_nodes":
             return nodes
         if output == "control_points":
-            if self.is_curves:
-                return jnp.concatenate([c.control_points for c in model], axis=0)
-            return jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in model.faces], axis=0)
+            return self._control_points(model)
         fn = self._compiled.get(("volume", None))
         if fn is None:
             grid_nodes = jnp.asarray(self.surface_grid.nodes)
