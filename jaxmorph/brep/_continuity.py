@@ -20,11 +20,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ..nurbs import NurbsCurve
+from ..nurbs import NurbsCurve, curve_derivatives_numpy, surface_derivatives_numpy
 from ._topology import BRep
 
 __all__ = ["ContinuityReport", "EdgeContinuity", "continuity", "edge_test_parameters"]
@@ -129,8 +127,7 @@ def edge_test_parameters(brep: BRep, edge: int, per_span: int = 4, n_arc: int = 
             params.extend(a + (b - a) * nodes)
     if e.curve is not None and n_arc > 0:
         dense = np.linspace(lo, hi, 16 * n_arc + 1)
-        with jax.disable_jit():
-            d = np.asarray(e.curve.derivatives(dense, 2))
+        d = curve_derivatives_numpy(e.curve, dense, 2)
         speed = np.linalg.norm(d[:, 1], axis=-1)
         cross = np.linalg.norm(np.cross(d[:, 1], d[:, 2]), axis=-1)
         kappa = np.where(speed > 0, cross / np.maximum(speed, 1e-300) ** 3, 0.0)
@@ -145,45 +142,45 @@ def edge_test_parameters(brep: BRep, edge: int, per_span: int = 4, n_arc: int = 
 
 
 def _oriented_normal(face, uv):
-    d = face.surface.derivatives(uv[:, 0], uv[:, 1], 1)
-    n = jnp.cross(d[:, 1, 0], d[:, 0, 1])
+    d = surface_derivatives_numpy(face.surface, uv[:, 0], uv[:, 1], 1)
+    n = np.cross(d[:, 1, 0], d[:, 0, 1])
     if face.reversed:
         n = -n
-    norm = jnp.linalg.norm(n, axis=-1, keepdims=True)
-    scale = jnp.linalg.norm(d[:, 1, 0], axis=-1) * jnp.linalg.norm(d[:, 0, 1], axis=-1)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    scale = np.linalg.norm(d[:, 1, 0], axis=-1) * np.linalg.norm(d[:, 0, 1], axis=-1)
     ok = norm[:, 0] > 1e-10 * scale
-    return n / jnp.where(norm > 0, norm, 1.0), ok
+    return n / np.where(norm > 0, norm, 1.0), ok
 
 
 def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24) -> ContinuityReport:
     """G0 gap and G1 angle along every shared edge of ``brep``.
 
-    Runs op by op (JIT disabled): each edge has its own knot vectors, and
-    compiling a kernel per edge would cost more than it saves for a
-    diagnostic.
+    Evaluated on the host (`jaxmorph.nurbs.curve_derivatives_numpy` and
+    `surface_derivatives_numpy`): each edge has its own knot vectors, and
+    compiling JAX kernels per edge would cost far more than the sums for a
+    diagnostic that is never differentiated.
     """
     results = []
-    with jax.disable_jit():
-        for index in brep.shared_edges():
-            e = brep.edges[index]
-            t = edge_test_parameters(brep, index, per_span, n_arc)
-            x = np.asarray(e.curve.evaluate(t))
-            gaps, normals, valid = [], [], []
-            for ref in e.coedges:
-                face = brep.faces[ref.face]
-                uv = brep.coedge(ref).pcurve.evaluate(t)
-                s = np.asarray(face.surface.evaluate(uv[:, 0], uv[:, 1]))
-                gaps.append(np.linalg.norm(s - x, axis=-1).max())
-                n, ok = _oriented_normal(face, uv)
-                normals.append(np.asarray(n))
-                valid.append(np.asarray(ok))
-            angle = np.nan
-            for a in range(len(normals)):
-                for b in range(a + 1, len(normals)):
-                    ok = valid[a] & valid[b]
-                    if ok.any():
-                        cos = np.clip(np.sum(normals[a][ok] * normals[b][ok], -1), -1.0, 1.0)
-                        worst = float(np.degrees(np.arccos(cos)).max())
-                        angle = worst if np.isnan(angle) else max(angle, worst)
-            results.append(EdgeContinuity(index, e.faces, float(max(gaps)), angle, int(t.size)))
+    for index in brep.shared_edges():
+        e = brep.edges[index]
+        t = edge_test_parameters(brep, index, per_span, n_arc)
+        x = curve_derivatives_numpy(e.curve, t)[:, 0]
+        gaps, normals, valid = [], [], []
+        for ref in e.coedges:
+            face = brep.faces[ref.face]
+            uv = curve_derivatives_numpy(brep.coedge(ref).pcurve, t)[:, 0]
+            s = surface_derivatives_numpy(face.surface, uv[:, 0], uv[:, 1], 0)[:, 0, 0]
+            gaps.append(np.linalg.norm(s - x, axis=-1).max())
+            n, ok = _oriented_normal(face, uv)
+            normals.append(n)
+            valid.append(ok)
+        angle = np.nan
+        for a in range(len(normals)):
+            for b in range(a + 1, len(normals)):
+                ok = valid[a] & valid[b]
+                if ok.any():
+                    cos = np.clip(np.sum(normals[a][ok] * normals[b][ok], -1), -1.0, 1.0)
+                    worst = float(np.degrees(np.arccos(cos)).max())
+                    angle = worst if np.isnan(angle) else max(angle, worst)
+        results.append(EdgeContinuity(index, e.faces, float(max(gaps)), angle, int(t.size)))
     return ContinuityReport(tuple(results), float(brep.diagonal()), brep.unit)

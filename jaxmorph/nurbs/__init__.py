@@ -12,6 +12,9 @@ from ._elevate import refine_surface as refine_surface
 from ._elevate import refinement_matrix as refinement_matrix
 from ._fit import CurveFit as CurveFit
 from ._fit import fit_curve as fit_curve
+from ._host import basis_derivatives_numpy as basis_derivatives_numpy
+from ._host import curve_derivatives_numpy as curve_derivatives_numpy
+from ._host import surface_derivatives_numpy as surface_derivatives_numpy
 from ._knots import KnotVector as KnotVector
 from ._knots import basis_derivatives as basis_derivatives
 from ._knots import basis_functions as basis_functions
@@ -26,6 +29,8 @@ __all__ = [
     "NurbsSurface",
     "KnotVector",
     "basis_derivatives",
+    "basis_derivatives_numpy",
+    "curve_derivatives_numpy",
     "basis_functions",
     "elevate_curve",
     "elevate_surface",
@@ -36,4 +41,5 @@ __all__ = [
     "local_basis_numpy",
     "refine_surface",
     "refinement_matrix",
+    "surface_derivatives_numpy",
 ]
