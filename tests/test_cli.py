@@ -1,4 +1,11 @@
-"""The jaxmorph command line: info and demo."""
+"""The jaxmorph command line: info, demo, and the case-file commands morph, project, gradient, check.
+
+The case-file commands run on a small case (the bundled lofted wing, 4 faces, a gmsh grid of
+about 175 nodes, G0 repair, root held by a fixed-plane rule) built once for the module; the
+commands share one `Parameterization` (and its compiled functions) within the process.  The
+full demo (the wing-body) runs in CI (``.ci/run``), not here: its pieces run here on the small
+case (`run_demo(case_file=...)`), and its case file is loaded and checked.
+"""
 
 from __future__ import annotations
 
@@ -54,33 +61,323 @@ def test_no_command_prints_help(capsys):
     assert "demo" in capsys.readouterr().out
 
 
-@pytest.mark.slow
-def test_demo_writes_a_valid_morphed_model(tmp_path):
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--quiet"]) == 0
-    report = json.loads((out / "report.json").read_text())
-    assert report["valid_after_reimport"] is True
-    assert report["free_edges_after_reimport"] == 0
-    assert report["morphed_counts_after_reimport"] == report["counts"]
-    assert report["max_edge_tolerance_mm"]["morphed"] <= 1.01 * max(
-        1e-7, report["max_edge_tolerance_mm"]["reference"])
-    # the bent tip opens a gap at the planar tip cap; G0Repair closes it
-    gaps = report["max_g0_gap_relative"]
-    assert gaps["reference"] <= 1e-9
-    assert gaps["morphed"] >= 1e-5
-    assert gaps["repaired"] <= 1e-8
-    assert report["g0_repair"]["refined"]
-    # the shape really changed
-    assert abs(report["volume_mm3"]["morphed"] / report["volume_mm3"]["reference"] - 1) > 1e-4
-    assert (out / "before_after.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (out / "morphed.step").stat().st_size > 1000
-    assert not list(out.glob("*.tmp"))
-    d = np.array(report["handle_displacements"][0])
-    assert d.shape == (4, 3)
-
-
 def test_console_script_is_installed():
     exe = shutil.which("jaxmorph")
     cmd = [exe] if exe else [sys.executable, "-m", "jaxmorph.cli"]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "info" in out.stdout and "demo" in out.stdout
+
+
+# -- case files ------------------------------------------------------------------------------------
+
+SMALL_CASE = """\
+# a small case: the bundled wing, root held, tip moved; no repair (cheap to compile), so the
+# planar tip cap does not follow the tip section: a G0 gap there
+[model]
+step = "wing.step"
+deformable = "all"
+repair = "none"
+
+[[steps]]
+kernel = "inverse_multiquadric"
+sigma = 2.4
+handles = [[0.5, 2.4, 0.3],
+           [0.5, 2.4, -0.3]]
+fixed = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.3, 0.0, 0.08], [0.3, 0.0, -0.05], [0.7, 0.0, 0.04],
+         [0.7, 0.0, -0.02]]
+
+[[dofs]]
+name = "tip_z"
+step = 0
+handles = [0, 1]
+direction = "z"
+scale = 0.05
+
+[[dofs]]
+name = "tip_x"
+step = 0
+handles = [0]
+direction = [1, 0, 0]
+scale = 0.05
+lower = -2
+upper = 2
+
+[design]
+b = [1.0, -0.5]
+
+[grid]
+surface = "surface.vtu"
+
+[outputs]
+dir = "out"
+
+[check]
+tolerance = 1e-5
+g0_tolerance = 1e-3
+"""
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """A folder with the small case: case.toml, wing.step (the bundled wing), surface.vtu (gmsh)."""
+    import grid_cases
+
+    from jaxmorph.cli._demo import bundled_model
+    from jaxmorph.io import Mesh, write_mesh
+
+    folder = tmp_path_factory.mktemp("case")
+    shutil.copy(bundled_model(), folder / "wing.step")
+    mesh = grid_cases.gmsh_surface_mesh(folder / "wing.step", 0.2)
+    write_mesh(Mesh(mesh.nodes, {"triangle": mesh.triangles}), folder / "surface.vtu")
+    np.save(folder / "inside_a_face.npy", mesh.dim == 2)
+    (folder / "case.toml").write_text(SMALL_CASE)
+    return folder
+
+
+def _line_of(text: str, start: str) -> int:
+    """1-based number of the first line of ``text`` that starts with ``start`` (found independently)."""
+    return next(i for i, line in enumerate(text.splitlines(), 1) if line.startswith(start))
+
+
+def _broken(small, tmp_path, old: str, new: str) -> tuple[Path, str]:
+    assert old in SMALL_CASE
+    text = SMALL_CASE.replace(old, new, 1)
+    for name in ("wing.step", "surface.vtu"):
+        (tmp_path / name).symlink_to(small / name)
+    path = tmp_path / "case.toml"
+    path.write_text(text)
+    return path, text
+
+
+@pytest.mark.parametrize("old, new, key, line_start, words", [
+    # a missing key: the line of its table
+    ('kernel = "inverse_multiquadric"\n', "", "steps[0].kernel", "[[steps]]", "missing"),
+    # wrong types
+    ("sigma = 2.4", 'sigma = "wide"', "steps[0].sigma", "sigma =", "finite number"),
+    ("scale = 0.05\nlower", "scale = [0.05]\nlower", "dofs[1].scale", "scale = [0.05]", "number"),
+    ("[0.5, 2.4, -0.3]]", "[0.5, 2.4]]", "steps[0].handles[1]", "handles =", "3 numbers"),
+    # a face that is not in the model
+    ('deformable = "all"', "deformable = [0, 7]", "model.deformable[1]", "deformable =", "out of range"),
+    # an unknown kernel, an unknown key, a handle and a direction out of range
+    ('"inverse_multiquadric"', '"gaussian_bump"', "steps[0].kernel", "kernel =", "gaussian_bump"),
+    ("sigma = 2.4", "sigma = 2.4\nsigmas = 3", "steps[0].sigmas", "sigmas =", "unknown key"),
+    ("handles = [0]\n", "handles = [0, 2]\n", "dofs[1].handles", "handles = [0, 2]", "out of range"),
+    ('direction = "z"', 'direction = "up"', "dofs[0].direction", 'direction = "up"', "must be one of"),
+    # a design vector of the wrong length, and one outside its bounds
+    ("b = [1.0, -0.5]", "b = [1.0]", "design.b", "b =", "2 design variables"),
+    ("b = [1.0, -0.5]", "b = [1.0, -5.0]", "design.b", "b =", "outside"),
+    # an output on top of an input
+    ('dir = "out"', 'dir = "."\nstep = "wing.step"  # over the input', "outputs.step",
+     'step = "wing.step"  #', "input"),
+])
+def test_case_errors_name_the_key_and_its_line(small, tmp_path, capsys, old, new, key, line_start, words):
+    from jaxmorph.cli._case import CaseError, load_case
+
+    path, text = _broken(small, tmp_path, old, new)
+    with pytest.raises(CaseError) as info:
+        load_case(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}:{_line_of(text, line_start)}: {key}: "), message
+    assert words in message
+    # the command line: exit status 2 and the same message
+    assert main(["morph", str(path), "--quiet"]) == 2
+    assert f"{path}:{_line_of(text, line_start)}: {key}:" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_case_syntax_and_file_errors(small, tmp_path):
+    from jaxmorph.cli._case import CaseError, load_case
+
+    path, text = _broken(small, tmp_path, "sigma = 2.4", "sigma = = 2.4")
+    with pytest.raises(CaseError) as info:
+        load_case(path)
+    assert str(info.value).startswith(f"{path}:{_line_of(text, 'sigma = = 2.4')}: not valid TOML: ")
+    path.write_text(SMALL_CASE.replace('"wing.step"', '"missing.step"'))
+    with pytest.raises(CaseError) as info:
+        load_case(path)
+    assert str(info.value).startswith(f"{path}:{_line_of(SMALL_CASE, 'step =')}: model.step: no such file: ")
+    with pytest.raises(FileNotFoundError, match="nothere.toml"):
+        load_case(tmp_path / "nothere.toml")
+
+
+def test_bundled_demo_case_loads():
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.cli._demo import bundled_case
+
+    case = load_case(bundled_case(), out_dir="somewhere")
+    assert case.fixed == (0,) and case.deformable == (1, 2, 3)
+    assert [s.n_handles for s in case.steps] == [1, 4]
+    assert case.dof_names[:2] == ["tip_x", "tip_z"]
+    assert case.surface.is_file() and case.surface.stat().st_size < 1_000_000
+    assert case.model_step.stat().st_size < 1_000_000
+    assert case.outputs["dir"].name == "somewhere"
+
+
+def test_fixed_plane_holds_the_control_points_on_it(small, tmp_path):
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.io import read_step
+
+    path, _ = _broken(small, tmp_path, "fixed = [[0.0, 0.0, 0.0]",
+                      "fixed_plane = { point = [0, 0, 0], normal = [0, 2, 0] }\nfixed_old = [[0.0, 0.0, 0.0]")
+    old = ("fixed_old = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.3, 0.0, 0.08], [0.3, 0.0, -0.05], "
+           "[0.7, 0.0, 0.04],\n         [0.7, 0.0, -0.02]]\n")
+    assert old in path.read_text()
+    path.write_text(path.read_text().replace(old, ""))
+    fixed = np.asarray(load_case(path).steps[0].fixed)
+    brep = read_step(small / "wing.step")  # every face and edge control point with y = 0
+    pts = np.concatenate([np.asarray(f.surface.control_points).reshape(-1, 3) for f in brep.faces]
+                         + [np.asarray(e.curve.control_points) for e in brep.edges if e.curve is not None])
+    expected = np.unique(pts[np.abs(pts[:, 1]) <= 1e-9 * np.linalg.norm(np.ptp(pts, axis=0))], axis=0)
+    assert fixed.shape == expected.shape and fixed.shape[0] > 20
+    np.testing.assert_array_equal(np.unique(fixed, axis=0), expected)
+
+
+def _occ_distances(step_path: Path, points: np.ndarray) -> np.ndarray:
+    """Distance of each point to the shape in a STEP file, by OCC (BRepExtrema)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+    from OCP.gp import gp_Pnt
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPControl import STEPControl_Reader
+
+    reader = STEPControl_Reader()
+    assert reader.ReadFile(str(step_path)) == IFSelect_ReturnStatus.IFSelect_RetDone
+    reader.TransferRoots()
+    shape = reader.OneShape()
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        ds = BRepExtrema_DistShapeShape(BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, p))).Vertex(), shape)
+        out[i] = ds.Value()
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo_run(small):
+    """The demo's machinery (morph + picture + report) on the small case, once."""
+    from jaxmorph.cli._demo import run_demo
+
+    out = small / "out"
+    return out, run_demo(out, progress=False, case_file=small / "case.toml")
+
+
+def test_demo_pieces_on_the_small_case(small, demo_run):
+    from jaxmorph.io import check_step, read_mesh
+
+    out, report = demo_run
+    step = out / "morphed.step"
+    check = check_step(step)
+    assert check.valid and check.free_edges == 0 and check.counts == report["step_check"]["reference_counts"]
+    assert report["step_check"]["valid"] is True
+    c = {k: v["max_g0_relative"] for k, v in report["continuity"].items()}
+    assert c["reference"] <= 1e-9 and c["morphed_before_repair"] > 1e-5  # the open tip cap
+    assert c["repaired"] == c["morphed_before_repair"]  # repair = "none"
+    # the updated grid: the same cells, its nodes on the morphed STEP model (OCC's distance)
+    reference, moved = read_mesh(small / "surface.vtu"), read_mesh(out / "surface.vtu")
+    np.testing.assert_array_equal(moved.cells["triangle"], reference.cells["triangle"])
+    assert np.abs(moved.points - reference.points).max() > 1e-3  # it moved ...
+    # ... and stays on the model; nodes on edges (gmsh's classification) lie between the faces
+    # there, which the morph (without repair) opened by up to the G0 gap
+    distance = _occ_distances(step, moved.points)
+    diagonal = float(np.linalg.norm(np.ptp(reference.points, axis=0)))
+    inside = np.load(small / "inside_a_face.npy")
+    assert inside.sum() > 50 and distance[inside].max() <= 1e-9 * diagonal
+    assert distance.max() <= report["continuity"]["repaired"]["max_g0"]
+    assert (out / "before_after.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "report.json").read_text())["outputs"]["picture"].endswith("before_after.png")
+    assert (out / "surface_projection.npz").is_file() and report["grid"]["cache_reused"] is False
+    assert set(report["timings_s"]) >= {"setup_s", "morph_s", "continuity_s"}
+    assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
+
+
+def test_morph_writes_outputs_and_reuses_the_cache(small, demo_run, capsys):
+    from jaxmorph.io import check_step
+
+    out = demo_run[0]  # the case's own output folder: the demo ran there
+    before = (out / "surface_projection.npz").stat().st_mtime_ns
+    step_before = (small / "wing.step").read_bytes()
+    assert main(["morph", str(small / "case.toml"), "--quiet"]) == 0
+    assert "projection cache reused" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    assert report["grid"]["cache_reused"] is True
+    assert (out / "surface_projection.npz").stat().st_mtime_ns == before
+    assert check_step(out / "morphed.step").valid
+    assert (small / "wing.step").read_bytes() == step_before  # the input is untouched
+    # an output folder that is a file is refused
+    (small / "taken").write_text("x")
+    assert main(["morph", str(small / "case.toml"), "--out-dir", str(small / "taken"), "--quiet"]) == 2
+    assert (small / "taken").read_text() == "x"
+
+
+def test_check_exit_codes(small, demo_run, capsys):
+    case = str(small / "case.toml")
+    assert main(["check", case, "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "largest relative error" in out and "tip_x" in out and "continuity" in out
+    # the same check with a tolerance no finite difference meets
+    assert main(["check", case, "--quiet", "--tolerance", "1e-15", "--dofs", "0"]) == 1
+    assert "FAILED" in capsys.readouterr().out
+    # a continuity tolerance the repaired model does not meet
+    assert main(["check", case, "--quiet", "--g0-tolerance", "1e-6", "--dofs", "1"]) == 1
+    text = capsys.readouterr().out
+    assert "continuity: largest G0 gap" in text and "FAILED" in text
+    assert main(["check", case, "--quiet", "--dofs", "5"]) == 2
+
+
+def test_gradient_is_the_transposed_jacobian_product(small, demo_run, tmp_path, capsys):
+    from jaxmorph.cli._case import build, load_case, read_gradient
+    from jaxmorph.io import read_mesh, write_sensitivity
+
+    nodes = read_mesh(small / "surface.vtu").points
+    g = np.random.default_rng(3).normal(size=nodes.shape)
+    sens = tmp_path / "dFdx.csv"
+    write_sensitivity(sens, nodes, g)
+    out = tmp_path / "dFdb.csv"
+    assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(sens), "--out", str(out),
+                 "--quiet"]) == 0
+    assert "tip_z" in capsys.readouterr().out
+    names, dFdb = read_gradient(out)
+    assert names == ["tip_z", "tip_x"]
+    case = load_case(small / "case.toml")
+    param = build(case)
+    J = np.asarray(param.jacobian(case.b))  # (N, 3, n_dof), jax.jacfwd
+    np.testing.assert_allclose(dFdb, np.einsum("nd,ndk->k", g, J), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(dFdb, np.asarray(param.gradient(case.b, g)), rtol=1e-12, atol=0)
+    # and by central differences of F(b) = sum(g * x(b))
+    h = 1e-5
+    fd = [(np.sum(g * np.asarray(param.surface_nodes(case.b + h * e)))
+           - np.sum(g * np.asarray(param.surface_nodes(case.b - h * e)))) / (2 * h) for e in np.eye(2)]
+    np.testing.assert_allclose(dFdb, fd, rtol=1e-6)
+    # JSON output; a .npz sensitivity with node indices; never over an input
+    out_json = tmp_path / "dFdb.json"
+    write_sensitivity(tmp_path / "dFdx.npz", nodes, g, indices=np.arange(len(nodes)))
+    assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(tmp_path / "dFdx.npz"),
+                 "--out", str(out_json), "--quiet"]) == 0
+    np.testing.assert_allclose(read_gradient(out_json)[1], dFdb, rtol=1e-13)
+    before = sens.read_bytes()
+    assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(sens), "--out", str(sens),
+                 "--quiet"]) == 2
+    assert "input" in capsys.readouterr().err and sens.read_bytes() == before
+
+
+def test_project_reuses_a_valid_cache_and_refuses_a_stale_one(small, demo_run, tmp_path, capsys):
+    from jaxmorph.io import Mesh, read_mesh, write_mesh
+
+    # a case whose grid differs from the small case's by 1e-9 of the nodes, with that case's cache
+    (tmp_path / "wing.step").symlink_to(small / "wing.step")
+    mesh = read_mesh(small / "surface.vtu")
+    write_mesh(Mesh(mesh.points * (1 + 1e-12), mesh.cells), tmp_path / "surface.vtu")
+    (tmp_path / "case.toml").write_text(SMALL_CASE)
+    (tmp_path / "out").mkdir()
+    cache = tmp_path / "out" / "surface_projection.npz"
+    shutil.copy(demo_run[0] / "surface_projection.npz", cache)
+    stale = cache.read_bytes()
+    assert main(["morph", str(tmp_path / "case.toml"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "stale" in err and "other nodes" in err and "jaxmorph project" in err
+    assert main(["project", str(tmp_path / "case.toml"), "--quiet"]) == 2
+    assert cache.read_bytes() == stale and not (tmp_path / "out" / "morphed.step").exists()
+    assert main(["project", str(tmp_path / "case.toml"), "--quiet", "--force"]) == 0
+    assert "written" in capsys.readouterr().out and cache.read_bytes() != stale
+    written = cache.stat().st_mtime_ns
+    assert main(["project", str(tmp_path / "case.toml"), "--quiet"]) == 0
+    assert "valid, reused" in capsys.readouterr().out and cache.stat().st_mtime_ns == written

@@ -1,264 +1,151 @@
-"""``jaxmorph demo``: a two-step morph of the bundled wing, end to end.
+"""``jaxmorph demo``: the bundled wing-body case (a wing fused to a fuselage), end to end.
 
-Reads the bundled STEP wing (built by ``examples/demo_model/make_demo_model.py``),
-applies a two-step morph -- four global inverse-multiquadric handles that
-bend the wing up towards the tip, then nine local Wendland-C2 handles on the
-upper surface that add a bump -- writes the morphed STEP, checks it with
-OpenCASCADE, draws a before/after picture with the handles, and writes
-``report.json``.  The root section is held by fixed handles (zero
-displacement at its control points), so the planar root face stays where it
-is (to about 1e-9 of the model size: the interpolation over many closely
-spaced fixed handles is not better conditioned than that).  The tip moves:
-its planar cap cannot follow the bent tip section, so `G0Repair` (built once
-on the reference, which it refines where needed) closes that gap; the
-report gives `jaxmorph.continuity` of the reference, of the morphed model
-and of the repaired one.
+The case file ``data/wing_body.toml`` (format: ``CASE_FORMAT.md``) morphs
+the wing of ``data/wing_body.step`` in two steps -- one handle at the tip
+moving in the XZ plane, then four local handles near the leading and
+trailing edges moving in z -- while the fuselage keeps its surface and is
+re-trimmed along the junction (`jaxmorph.Retrim`), and `jaxmorph.G0Repair`
+closes the gaps the morph opens between the wing's faces.  The bundled
+surface grid (``data/wing_body_surface.vtu``, made with gmsh by
+``examples/wing_body/make_grid.py``; gmsh is not needed here) follows the
+morphed model through its (face, u, v) coordinates.
+
+Outputs in the demo folder: ``morphed.step`` (checked by re-reading it with
+OpenCASCADE), ``surface.vtu`` (the updated grid), ``before_after.png``
+(sections, a front view and the G0 gap of every edge before and after the
+repair), ``surface_projection.npz`` (the grid's projection, reused by a
+second run) and ``report.json`` (continuity of the reference, of the
+morphed model before repair and of the repaired one, the junction gaps,
+the STEP check and the timings).
 """
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-import time
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_demo", "bundled_model"]
+__all__ = ["bundled_case", "bundled_model", "draw", "run_demo"]
 
 
 def bundled_model() -> Path:
-    """Path of the STEP model shipped with jaxmorph."""
+    """Path of the small STEP wing shipped with jaxmorph (used by tests and examples)."""
     return Path(str(resources.files("jaxmorph.cli").joinpath("data/demo_wing.step")))
 
 
-def _write_atomically(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def bundled_case() -> Path:
+    """Path of the demo's case file (the wing-body, ``data/wing_body.toml``)."""
+    return Path(str(resources.files("jaxmorph.cli").joinpath("data/wing_body.toml")))
 
 
-def _root_control_points(brep) -> np.ndarray:
-    """Every face and edge control point lying in the root plane (the lowest y)."""
-    lo, hi = (np.asarray(a) for a in brep.bounding_box())
-    tol = 1e-9 * float(np.linalg.norm(hi - lo))
-    pts = [np.asarray(f.surface.control_points).reshape(-1, 3) for f in brep.faces]
-    pts += [np.asarray(e.curve.control_points) for e in brep.edges if e.curve is not None]
-    pts = np.concatenate(pts)
-    return np.unique(pts[np.abs(pts[:, 1] - lo[1]) < tol], axis=0)
+def _main_face(brep, faces) -> int:
+    """The face with the most control points among ``faces`` (the wing's skin)."""
+    return max(faces, key=lambda i: int(np.prod(brep.faces[i].surface.control_points.shape[:2])))
 
 
-def build_case(brep):
-    """The demo's morph, design space and design vector for the bundled wing."""
-    import jaxmorph as jm
-
-    lo, hi = (np.asarray(a) for a in brep.bounding_box())
-    chord = hi[0] - lo[0]
-    span = hi[1] - lo[1]
-    # fixed handles: every control point in the root plane
-    fixed = _root_control_points(brep)
-    # step 1: four global handles around the outer half span, above and below
-    y1 = lo[1] + 0.55 * span
-    global_handles = np.array([
-        [lo[0] - 0.5 * chord, y1, lo[2] - 0.5 * chord],
-        [hi[0] + 0.5 * chord, y1, lo[2] - 0.5 * chord],
-        [lo[0] - 0.5 * chord, y1, hi[2] + 0.5 * chord],
-        [hi[0] + 0.5 * chord, y1, hi[2] + 0.5 * chord],
-    ])
-    # step 2: a 3 x 3 patch of handles on the upper surface, mid span
-    main = _main_face(brep)
-    surface = brep.faces[main].surface
+def _section(surface, y: float, n: int = 241) -> np.ndarray:
+    """Points of an (untrimmed) face near the plane Y = y: for each u, the v whose point is nearest."""
     (u0, u1), (v0, v1) = surface.domain
-    uu, vv = np.meshgrid(np.linspace(0.12, 0.32, 3), np.linspace(0.35, 0.65, 3), indexing="ij")
-    local_handles = np.asarray(surface.evaluate(u0 + (u1 - u0) * uu.ravel(),
-                                                v0 + (v1 - v0) * vv.ravel()))
-    steps = [
-        jm.MorphStep(global_handles, "inverse_multiquadric", sigma=span, fixed=fixed),
-        jm.MorphStep(local_handles, "wendland_c2", sigma=0.45 * span, fixed=fixed),
-    ]
-    dofs = [jm.Dof(0, [0, 1, 2, 3], "z", scale=0.06 * chord, lower=-2, upper=2),
-            jm.Dof(0, [0, 2], "x", scale=0.05 * chord, lower=-2, upper=2)]
-    dofs += [jm.Dof(1, k, "z", scale=0.015 * chord, lower=-2, upper=2) for k in range(9)]
-    space = jm.DesignSpace(steps, dofs)
-    b = np.array([1.0, -0.6] + [0.6, 1.0, 0.6, 1.0, 1.6, 1.0, 0.6, 1.0, 0.6])
-    return space, b
+    u = np.linspace(u0, u1, n)
+    v = np.linspace(v0, v1, 161)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    pts = np.asarray(surface.evaluate(uu.ravel(), vv.ravel())).reshape(n, v.size, 3)
+    pick = np.argmin(np.abs(pts[..., 1] - y), axis=1)
+    return pts[np.arange(n), pick]
 
 
-def _draw(path: Path, reference, morphed, handles, unit: str) -> None:
-    """Before/after picture: a mid-span section, a front view, and a 3-D view."""
+def draw(path: Path, case, param, models: dict, reports: dict) -> None:
+    """Before/after picture: two wing sections, a front view, and the G0 gap per edge."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    main = _main_face(reference)
-    (u0, u1), (v0, v1) = reference.faces[main].surface.domain
-    u = np.linspace(u0, u1, 241)
-    fig = plt.figure(figsize=(15, 4.8))
+    from .. import io
+
+    reference, repaired = models["reference"], models["repaired"]
+    main = _main_face(param.reference, param.deformable)
+    unit = reference.unit
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.6), gridspec_kw={"width_ratios": [1.2, 1.2, 1.3, 1.3]})
     styles = (("0.55", "reference", "--"), ("tab:blue", "morphed", "-"))
+    result = param.design.morph(np.zeros((1, 3)), param.design.displacements(case.b))
+    for ax, y in zip(axes[:2], (1.0, 2.0)):
+        for brep, (colour, label, ls) in zip((param.reference, repaired), styles):
+            sec = _section(brep.faces[main].surface, y)
+            ax.plot(sec[:, 0], sec[:, 2], ls, color=colour, label=label)
+        for s, h in enumerate(result.handles):
+            near = np.abs(np.asarray(h.initial)[:, 1] - y) < 0.05
+            if np.any(near):
+                for pts, colour, what in ((h.initial, "tab:green", "initial"), (h.final, "tab:red", "final")):
+                    p = np.asarray(pts)[near]
+                    ax.scatter(p[:, 0], p[:, 2], c=colour, s=16, label=f"step {s + 1} handles: {what}")
+        ax.set_title(f"wing section near y = {y:g} (untrimmed skin)")
+        ax.set_xlabel(f"x [{unit}]")
+        ax.set_ylabel(f"z [{unit}]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(fontsize=7, loc="lower right")
 
-    ax = fig.add_subplot(1, 3, 1)
-    for brep, (colour, label, ls) in zip((reference, morphed), styles):
-        sec = np.asarray(brep.faces[main].surface.evaluate(u, 0.5 * (v0 + v1)))
-        ax.plot(sec[:, 0], sec[:, 2], ls, color=colour, label=label)
-    h = handles[1]
-    for pts, colour, label in ((h.initial, "tab:green", "initial"),
-                               (h.passive, "k", "passive (after step 1)"),
-                               (h.final, "tab:red", "final")):
-        pts = np.asarray(pts)
-        ax.scatter(pts[:, 0], pts[:, 2], c=colour, s=12, label=f"step 2 handles: {label}")
-    ax.set_title("section at mid span (step 2 handles projected)")
-    ax.set_xlabel(f"x [{unit}]")
-    ax.set_ylabel(f"z [{unit}]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7, loc="lower right")
-
-    ax = fig.add_subplot(1, 3, 2)
-    v = np.linspace(v0, v1, 60)
-    for brep, (colour, label, ls) in zip((reference, morphed), styles):
-        for frac in (0.0, 0.25):
-            line = np.asarray(brep.faces[main].surface.evaluate(u0 + frac * (u1 - u0), v))
+    ax = axes[2]
+    (u0, u1), (v0, v1) = param.reference.faces[main].surface.domain
+    v = np.linspace(v0, v1, 80)
+    for brep, (colour, label, ls) in zip((param.reference, repaired), styles):
+        for frac in (0.0, 0.5):
+            line = np.asarray(brep.faces[main].surface.evaluate(np.full_like(v, u0 + frac * (u1 - u0)), v))
             ax.plot(line[:, 1], line[:, 2], ls, color=colour, label=label if frac == 0 else None)
-    h = handles[0]
-    for pts, colour, label in ((h.initial, "tab:green", "initial"), (h.final, "tab:red", "final")):
-        pts = np.asarray(pts)
-        ax.scatter(pts[:, 1], pts[:, 2], c=colour, marker="s", s=20, label=f"step 1 handles: {label}")
-    ax.set_title("front view: trailing edge and an upper-surface line")
+    body = [f for f in param.retrim.fixed] if param.retrim is not None else []
+    for f in body:
+        (a0, a1), (b0, b1) = reference.faces[f].surface.domain
+        uu, vv = np.meshgrid(np.linspace(a0, a1, 60), np.linspace(b0, b1, 90), indexing="ij")
+        pts = np.asarray(reference.faces[f].surface.evaluate(uu.ravel(), vv.ravel()))
+        sel = np.abs(pts[:, 0] - 0.5) < 0.05
+        ax.scatter(pts[sel, 1], pts[sel, 2], s=1, c="0.3",
+                   label="fuselage near x = 0.5" if f == body[0] else None)
+    h = result.handles[0]
+    for pts, colour, what in ((h.initial, "tab:green", "initial"), (h.final, "tab:red", "final")):
+        p = np.asarray(pts)
+        ax.scatter(p[:, 1], p[:, 2], c=colour, marker="s", s=24, label=f"step 1 handle: {what}")
+    ax.set_title("front view: trailing edge and mid-chord line")
     ax.set_xlabel(f"y [{unit}]")
     ax.set_ylabel(f"z [{unit}]")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7, loc="upper left")
 
-    ax = fig.add_subplot(1, 3, 3, projection="3d")
-    for brep, (colour, _, _) in zip((reference, morphed), styles):
-        for face in brep.faces:
-            (a0, a1), (b0, b1) = face.surface.domain
-            uu, vv = np.meshgrid(np.linspace(a0, a1, 40), np.linspace(b0, b1, 12), indexing="ij")
-            g = np.asarray(face.surface.evaluate(uu, vv))
-            ax.plot_wireframe(g[..., 0], g[..., 1], g[..., 2], color=colour, linewidth=0.4)
-    ax.set_title("reference (grey) and morphed (blue)")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_zlabel("z")
-    ax.set_box_aspect((1, 2.4, 0.5))
-    ax.view_init(elev=22, azim=-65)
-    ax.tick_params(labelsize=6)
+    ax = axes[3]
+    names = (("reference", "reference"), ("morphed_before_repair", "morphed, before repair"),
+             ("repaired", "after G0 repair and re-trim"))
+    edges = sorted({e.edge for r in reports.values() for e in r.edges})
+    width = 0.27
+    floor = 1e-12
+    junction = {j.edge for j in param.retrim.junctions} if param.retrim is not None else set()
+    for k, (key, label) in enumerate(names):
+        gaps = {e.edge: e.g0 for e in reports[key].edges}
+        ax.bar(np.arange(len(edges)) + (k - 1) * width, [max(gaps.get(e, 0.0), floor) for e in edges],
+               width, label=label)
+    ax.set_xticks(np.arange(len(edges)),
+                  [f"{e}{'*' if e in junction else ''}\n{'/'.join(map(str, param.reference.edges[e].faces))}"
+                   for e in edges], fontsize=7)
+    ax.set_yscale("log")
+    ax.set_xlabel("edge (* junction with the fuselage) / its faces")
+    ax.set_ylabel(f"largest G0 gap [{unit}]")
+    ax.set_title("G0 gap per edge")
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    _write_atomically(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    path = Path(path)
+    with io.atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
 
 
-def _finite(x: float):
-    """JSON has no NaN: an undefined angle is written as null."""
-    return float(x) if np.isfinite(x) else None
+def run_demo(out_dir="jaxmorph-demo", progress: bool = True, case_file=None) -> dict:
+    """Run the bundled wing-body case into ``out_dir``; returns the report (also ``report.json``)."""
+    from ._case import load_case, run_morph
 
+    case = load_case(case_file or bundled_case(), out_dir=out_dir)
 
-def _main_face(brep) -> int:
-    """The face with the most control points (the wing's lofted skin)."""
-    return max(range(len(brep.faces)),
-               key=lambda i: int(np.prod(brep.faces[i].surface.control_points.shape[:2])))
+    def picture(case, param, grids, results, models):
+        target = case.outputs["dir"] / "before_after.png"
+        draw(target, case, param, models, models["continuity"])
+        results["outputs"]["picture"] = str(target)
 
-
-def run_demo(out_dir="jaxmorph-demo", model=None, progress=True) -> dict:
-    """Run the demo; returns the report (also written to ``out_dir/report.json``)."""
-    import equinox as eqx
-    from rich.progress import Progress
-
-    import jaxmorph as jm
-
-    from .. import io
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    model = Path(model) if model is not None else bundled_model()
-    timings = {}
-    with Progress(disable=not progress, transient=True) as bar:
-        task = bar.add_task("jaxmorph demo", total=7)
-
-        def stage(name):
-            bar.update(task, description=name)
-
-        t = time.perf_counter()
-        stage("reading the STEP model")
-        reference = io.read_step(model)
-        timings["read_s"] = time.perf_counter() - t
-        bar.advance(task)
-
-        t = time.perf_counter()
-        stage("setting up the G0 repair (test points, refinement, factorizations)")
-        repair = jm.G0Repair(reference)
-        refined = repair.reference  # the same shape, refined where a face must follow its edges
-        timings["g0_setup_s"] = time.perf_counter() - t
-        bar.advance(task)
-
-        stage("building handles and design variables")
-        space, b = build_case(refined)
-        bar.advance(task)
-
-        t = time.perf_counter()
-        stage("morphing and repairing")
-        result = space.morph(np.zeros((1, 3)), space.displacements(b))
-        morphed = jm.morph_brep(refined, space.morph, space.displacements(b))
-        repaired = eqx.filter_jit(lambda r, m: r(m))(repair, morphed)
-        timings["morph_and_repair_s"] = time.perf_counter() - t
-        bar.advance(task)
-
-        t = time.perf_counter()
-        stage("writing and checking the morphed STEP")
-        step_path = out / "morphed.step"
-        io.write_step(repaired, step_path)
-        check = io.check_step(step_path)
-        reference_check = io.check_step(model)
-        timings["write_s"] = time.perf_counter() - t
-        bar.advance(task)
-
-        stage("measuring continuity")
-        gaps = {"reference": jm.continuity(reference), "morphed": jm.continuity(morphed),
-                "repaired": jm.continuity(repaired)}
-        bar.advance(task)
-
-        stage("drawing")
-        picture = out / "before_after.png"
-        _draw(picture, reference, repaired, result.handles, reference.unit)
-        bar.advance(task)
-
-    deltas = space.displacements(b)
-    report = {
-        "model": str(model),
-        "unit": reference.unit,
-        "counts": reference.counts,
-        "morphed_counts_after_reimport": check.counts,
-        "valid_after_reimport": check.valid,
-        "free_edges_after_reimport": check.free_edges,
-        "max_edge_tolerance_mm": {"reference": reference_check.max_edge_tolerance,
-                                  "morphed": check.max_edge_tolerance},
-        "volume_mm3": {"reference": reference_check.volume, "morphed": check.volume},
-        "design_variables": {"b": b.tolist(), "lower": space.bounds[0].tolist(),
-                             "upper": space.bounds[1].tolist()},
-        "handle_displacements": [np.asarray(d).tolist() for d in deltas],
-        # continuity (jaxmorph.continuity): the reference, the morphed model
-        # before the G0 repair, and the repaired model that was written
-        "max_g0_gap": {k: c.max_g0 for k, c in gaps.items()},
-        "max_g0_gap_relative": {k: c.max_g0_relative for k, c in gaps.items()},
-        "max_g1_degrees": {k: _finite(c.max_g1_degrees) for k, c in gaps.items()},
-        "g0_gap_per_edge": {k: {str(e.edge): e.g0 for e in c.edges} for k, c in gaps.items()},
-        "g0_repair": {
-            "faces": list(repair.faces),
-            "refined": [{"face": r.face, "degrees": r.degrees, "control_points": r.control_points,
-                         "knots_inserted": [len(r.knots_u), len(r.knots_v)]}
-                        for r in repair.report if r.refined],
-        },
-        "timings_s": timings,
-        "outputs": {"step": str(step_path), "picture": str(picture),
-                    "report": str(out / "report.json")},
-    }
-    _write_atomically(out / "report.json",
-                      lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
-    return report
+    return run_morph(case, progress=progress, extra=picture)

@@ -1,4 +1,4 @@
-"""The ``jaxmorph`` command line.  Sub-commands are thin wrappers over the library."""
+"""The ``jaxmorph`` command line.  Sub-commands are thin wrappers over ``_case.py`` and the library."""
 
 from __future__ import annotations
 
@@ -53,24 +53,80 @@ def describe(brep) -> str:
     return "\n".join(lines)
 
 
+def _summary(report: dict) -> None:
+    c = report["step_check"]
+    print(f"morphed STEP:   {report['outputs']['step']} (valid: {c['valid']}, free edges "
+          f"{c['free_edges']}, faces {c['counts']['faces']})")
+    if report.get("grid"):
+        g = report["grid"]
+        cache = "reused" if g["cache_reused"] else "written"
+        print(f"surface grid:   {g['surface_grid']} ({g['nodes']} nodes, moved up to "
+              f"{g['max_node_displacement']:.3g}; projection cache {cache}: {g['cache']})")
+    if report["outputs"].get("picture"):
+        print(f"picture:        {report['outputs']['picture']}")
+    print(f"report:         {report['outputs']['report']}")
+    g = {k: v["max_g0_relative"] for k, v in report["continuity"].items()}
+    print(f"max G0 gap / diagonal: reference {g['reference']:.1e}, morphed before repair "
+          f"{g['morphed_before_repair']:.1e}, repaired {g['repaired']:.1e}")
+    print(f"time: {sum(report['timings_s'].values()):.1f} s")
+
+
 def _demo(args: argparse.Namespace) -> int:
     from ._demo import run_demo
 
-    report = run_demo(args.out, progress=not args.quiet)
-    print(f"morphed STEP:   {report['outputs']['step']} "
-          f"(valid: {report['valid_after_reimport']}, counts {report['morphed_counts_after_reimport']})")
-    print(f"picture:        {report['outputs']['picture']}")
-    print(f"report:         {report['outputs']['report']}")
-    g = report["max_g0_gap_relative"]
-    print(f"max G0 gap / diagonal: reference {g['reference']:.1e}, morphed {g['morphed']:.1e}, "
-          f"after G0 repair {g['repaired']:.1e}")
+    _summary(run_demo(args.out, progress=not args.quiet))
     return 0
+
+
+def _load(args: argparse.Namespace):
+    from ._case import load_case
+
+    return load_case(args.case, out_dir=getattr(args, "out_dir", None))
+
+
+def _morph(args: argparse.Namespace) -> int:
+    from ._case import run_morph
+
+    report = run_morph(_load(args), progress=not args.quiet)
+    _summary(report)
+    return 0 if report["step_check"]["valid"] and report["step_check"]["free_edges"] == 0 else 1
+
+
+def _project(args: argparse.Namespace) -> int:
+    from ._case import run_project
+
+    r = run_project(_load(args), force=args.force, progress=not args.quiet)
+    print(f"projection cache: {r['cache']} ({'valid, reused' if r['reused'] else 'written'}; "
+          f"{r['nodes']} nodes, largest residual {r['max_residual']:.2e})")
+    return 0
+
+
+def _gradient(args: argparse.Namespace) -> int:
+    from ._case import run_gradient
+
+    r = run_gradient(_load(args), args.sensitivity, marker=args.marker, out=args.out, progress=not args.quiet)
+    width = max(len(n) for n in r["names"])
+    for name, g in zip(r["names"], r["dFdb"]):
+        print(f"  {name:{width}s}  {g: .10e}")
+    print(f"dF/db written to {r['output']}")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from ._case import run_check
+
+    dofs = None if args.dofs is None else [int(k) for k in args.dofs.split(",") if k.strip()]
+    r = run_check(_load(args), dofs=dofs, step=args.step, tolerance=args.tolerance,
+                  g0_tolerance=args.g0_tolerance, progress=not args.quiet)
+    print(r["text"])
+    return 0 if r["ok"] else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxmorph",
         description="Differentiable RBF morphing of B-Rep (NURBS) CAD models.",
+        epilog="Exit status: 0 success, 1 a check failed, 2 an error (bad file, case or argument).",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     info = sub.add_parser("info", help="inventory and continuity summary of a STEP/IGES model")
@@ -78,10 +134,36 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--no-continuity", action="store_true",
                       help="skip the G0/G1 continuity measurement")
     info.set_defaults(func=_info)
-    demo = sub.add_parser("demo", help="morph the bundled wing model in two steps, end to end")
+
+    demo = sub.add_parser("demo", help="run the bundled wing-body case (morph, repair, re-trim, grid)")
     demo.add_argument("--out", default="jaxmorph-demo", help="output folder (default ./jaxmorph-demo)")
     demo.add_argument("--quiet", action="store_true", help="no progress display")
     demo.set_defaults(func=_demo)
+
+    def case_command(name, help_text, func):
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("case", help="TOML case file (see CASE_FORMAT.md)")
+        p.add_argument("--out-dir", dest="out_dir", default=None,
+                       help="output folder (default: [outputs] dir of the case)")
+        p.add_argument("--quiet", action="store_true", help="no progress display")
+        p.set_defaults(func=func)
+        return p
+
+    case_command("morph", "morph a case: STEP (checked), updated grids, report.json", _morph)
+    p = case_command("project", "project the case's surface grid once and write the (u, v) cache", _project)
+    p.add_argument("--force", action="store_true", help="replace a stale cache")
+    p = case_command("gradient", "chain an adjoint dF/dx file into dF/db (jax.vjp)", _gradient)
+    p.add_argument("--sensitivity", required=True,
+                   help="dF/dx on the surface grid: SU2 surface_adjoint.csv / .dat, .npy, .npz, or text")
+    p.add_argument("--marker", default=None, help="wall marker of the sensitivity (default: the grid's)")
+    p.add_argument("--out", default=None, help="output .csv or .json (default: [outputs] gradient)")
+    p = case_command("check", "AD against finite differences and a continuity report (exit 1 on failure)",
+                     _check)
+    p.add_argument("--dofs", default=None, help="comma-separated design variables to check (default all)")
+    p.add_argument("--step", type=float, default=None, help="finite-difference step in units of b")
+    p.add_argument("--tolerance", type=float, default=None, help="largest accepted relative error")
+    p.add_argument("--g0-tolerance", dest="g0_tolerance", type=float, default=None,
+                   help="largest accepted G0 gap of the morphed model, relative to its diagonal")
     return parser
 
 
