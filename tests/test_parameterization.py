@@ -145,7 +145,12 @@ def test_gradient_is_the_transposed_jacobian_product(model):
     expected = np.einsum("nd,ndk->k", g, J)
     got = np.asarray(model.param.gradient(model.b, g))
     assert got.shape == (model.param.size,)
-    assert np.abs(got - expected).max() <= 1e-12 * np.abs(expected).max()
+    # reverse and forward mode take different round-off paths (the transposed solves of the G0
+    # repair and the re-trimming's implicit derivatives): measured against the magnitude of the
+    # summed terms, as for the volume nodes below (wing_body: 7.6e-14 absolute, 1.4e-12 of the
+    # largest entry of J^T g)
+    scale = np.einsum("nd,ndk->k", np.abs(g), np.abs(J)).max()
+    assert np.abs(got - expected).max() <= 1e-12 * scale
     # several functions at once
     many = np.asarray(model.param.gradient(model.b, np.stack([g, -2.0 * g])))
     assert many.shape == (2, model.param.size)

@@ -30,12 +30,13 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jaxtyping import Array, Float
 
-from ..nurbs import NurbsSurface
+from ..nurbs import NurbsSurface, surface_derivatives_numpy
 
-__all__ = ["intersection_residual", "newton", "solve_on_lines"]
+__all__ = ["intersection_residual", "newton", "newton_host", "solve_on_lines"]
 
 
 def _first_derivatives(surface_a, surface_b, y):
@@ -83,6 +84,42 @@ def newton(surface_a: NurbsSurface, surface_b: NurbsSurface, m: Array, c: Array,
         return y - jnp.where(ok, step, 0.0)
 
     return lax.fori_loop(0, steps, body, y0)
+
+
+def newton_host(surface_a: NurbsSurface, surface_b: NurbsSurface, m, c, y0, steps: int):
+    """`newton` and `intersection_residual` on the host (NumPy), for set-up on the reference model.
+
+    The reference intersection is solved once per edge at a thousand or so
+    points; compiling the JAX Newton kernel for each surface pair cost about
+    5 s, the NumPy sums take milliseconds.  Same equations, same fixed number
+    of steps, same rule for a singular Jacobian (the point stays).
+
+    Returns ``(y, r, x, jac)``: parameters ``(N, 4)``, residual ``(N, 4)``,
+    midpoints ``(N, 3)`` and ``dF/dy`` ``(N, 4, 4)`` at the last iterate.
+    """
+    m = np.asarray(m, dtype=np.float64)
+    c = np.asarray(c, dtype=np.float64).reshape(-1)
+    y = np.array(y0, dtype=np.float64)
+
+    def residual(y):
+        da = surface_derivatives_numpy(surface_a, y[:, 0], y[:, 1], 1)
+        db = surface_derivatives_numpy(surface_b, y[:, 2], y[:, 3], 1)
+        line = m[:, 0] * y[:, 0] + m[:, 1] * y[:, 1] - c
+        r = np.concatenate([da[:, 0, 0] - db[:, 0, 0], line[:, None]], axis=1)
+        jac = np.zeros((y.shape[0], 4, 4))
+        jac[:, :3] = np.stack([da[:, 1, 0], da[:, 0, 1], -db[:, 1, 0], -db[:, 0, 1]], axis=-1)
+        jac[:, 3, :2] = m
+        return r, jac, 0.5 * (da[:, 0, 0] + db[:, 0, 0])
+
+    for _ in range(steps):
+        r, jac, _ = residual(y)
+        with np.errstate(all="ignore"):
+            cond = np.linalg.cond(jac)
+        ok = np.isfinite(cond) & (cond < 1e15) & np.all(np.isfinite(r), axis=1)
+        if ok.any():
+            y[ok] -= np.linalg.solve(jac[ok], r[ok][..., None])[..., 0]
+    r, jac, x = residual(y)
+    return y, r, x, jac
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5,))

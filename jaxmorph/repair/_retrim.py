@@ -102,7 +102,7 @@ from jaxtyping import Array, Float
 
 from ..brep import BRep, Coedge, CoedgeRef, Edge, Face, Loop
 from ..nurbs import NurbsCurve, NurbsSurface
-from ._intersect import intersection_residual, newton, solve_on_lines
+from ._intersect import newton_host, solve_on_lines
 from ._retrim_fit import basis_matrix, fit_operator, gauss_samples, greville
 from ._setup import select_fixed
 
@@ -191,21 +191,7 @@ def _curve_values(curve: NurbsCurve, t) -> np.ndarray:
     return (B @ (pts * w[:, None])) / (B @ w)[:, None]
 
 
-_CHUNK = 1024  # construction-time batches: one compiled kernel per surface (pair)
-
-
-def _chunks(fn, *arrays):
-    """``fn`` on fixed-size row chunks of ``arrays`` (the last one padded); numpy results, concatenated."""
-    n = arrays[0].shape[0]
-    outs = []
-    for start in range(0, n, _CHUNK):
-        part = [a[start:start + _CHUNK] for a in arrays]
-        k = part[0].shape[0]
-        part = [np.concatenate([a, np.repeat(a[:1], _CHUNK - k, axis=0)]) if k < _CHUNK else a
-                for a in part]
-        res = fn(*[jnp.asarray(a) for a in part])
-        outs.append([_np(r)[:k] for r in (res if isinstance(res, tuple) else (res,))])
-    return tuple(np.concatenate(col) for col in zip(*outs))
+_N_CROSSING = 1024  # construction-time samples for locating the knot-line crossings
 
 
 def _surface_values(surface: NurbsSurface, u, v) -> np.ndarray:
@@ -218,13 +204,6 @@ def _surface_values(surface: NurbsSurface, u, v) -> np.ndarray:
     w = _np(surface.weights)
     num = np.einsum("ni,ijc,nj->nc", bu, pts * w[..., None], bv)
     return num / np.einsum("ni,ij,nj->n", bu, w, bv)[:, None]
-
-
-@eqx.filter_jit
-def _solve_batch(surface_a: NurbsSurface, surface_b: NurbsSurface, m, c, y0, steps: int):
-    y = newton(surface_a, surface_b, m, c, y0, steps)
-    r, jac, x = intersection_residual(y, surface_a, surface_b, m, c)
-    return y, r, x, jac[:, :3]
 
 
 def _straight_line(pcurve: NurbsCurve, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray] | None:
@@ -329,9 +308,8 @@ class _EdgeSetup:
         t = np.asarray(t, dtype=np.float64)
         m, c = self.lines(t)
         y = self.guess(t)
-        y, r, x, jac = _chunks(lambda m, c, y: _solve_batch(self.surface_a, self.surface_b, m, c[:, 0], y,
-                                                            self.steps), m, c[:, None], y)
-        self.last_jacobian = jac  # (N, 3, 4): S_u, S_v, -S_s, -S_t at the solution
+        y, r, x, jac = newton_host(self.surface_a, self.surface_b, m, c, y, self.steps)
+        self.last_jacobian = jac[:, :3]  # (N, 3, 4): S_u, S_v, -S_s, -S_t at the solution
         scale = 1.0 + float(np.abs(x).max())
         bad = ~np.all(np.isfinite(y), axis=1) | (np.abs(r).max(1) > 1e-10 * scale)
         if bad.any():
@@ -358,7 +336,7 @@ class _EdgeSetup:
             x = (knot - self.c0) / (self.c1 - self.c0)
             if 0 < x < 1:
                 out.append((lo + x * (hi - lo), int(np.sum(np.asarray(ka) == knot))))
-        td = np.linspace(lo, hi, _CHUNK + 2)[1:-1]
+        td = np.linspace(lo, hi, _N_CROSSING + 2)[1:-1]
         y, _ = self.solve(td)
         other = [(1 - self.k, self.surface_a.knots_v if self.k == 0 else self.surface_a.knots_u),
                  (2, self.surface_b.knots_u), (3, self.surface_b.knots_v)]
