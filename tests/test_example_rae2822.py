@@ -202,9 +202,8 @@ def _kulfan_reference(xy: np.ndarray) -> np.ndarray:
     return _KULFAN[key] @ xy[:, 1]
 
 
-def _aero(nf, module, xy):
+def _aero(nf, f, xy):
     """C_L, C_d, C_m, confidence from NeuralFoil's public Kulfan entry point, on the reference fit."""
-    f = module.FLOW
     k = _kulfan_reference(np.asarray(xy))
     r = nf.get_aero_from_kulfan_parameters(
         {"lower_weights": k[:8], "upper_weights": k[8:16], "leading_edge_weight": k[16], "TE_thickness": 0.0},
@@ -216,13 +215,13 @@ def _aero(nf, module, xy):
 def test_kulfan_route_is_neuralfoils(run, neuralfoil):
     from aerosandbox.geometry.airfoil.airfoil_families import get_kulfan_parameters
 
-    module, results, _ = run
-    f = module.FLOW
+    _, results, _ = run
+    f = results.report["slsqp"]["flow"]
     for name, problem in results.problems.items():
         for b in (np.zeros(problem.param.size), np.asarray(results.report["slsqp"]["runs"][name]["b"])):
             xy, _ = problem.study.evaluate(b)
             ours, _ = problem.nf(xy, gradient=False)
-            np.testing.assert_allclose(ours, _aero(neuralfoil, module, xy), rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(ours, _aero(neuralfoil, f, xy), rtol=1e-10, atol=1e-12)
             # where AeroSandbox's own fit closes the TE too, NeuralFoil's coordinate route agrees
             if get_kulfan_parameters(xy, normalize_coordinates=False)["TE_thickness"] == 0:
                 r = neuralfoil.get_aero_from_coordinates(xy, alpha=f["alpha_deg"], Re=f["Re"],
@@ -231,15 +230,16 @@ def test_kulfan_route_is_neuralfoils(run, neuralfoil):
 
 
 def test_chained_gradients_match_central_differences_of_the_whole_chain(run, neuralfoil):
-    module, results, _ = run
+    _, results, _ = run
+    f = results.report["slsqp"]["flow"]
     for name, problem in results.problems.items():
         b = np.asarray(results.report["slsqp"]["runs"][name]["b"])
         _, grads = problem.values(b)
         h = 1e-4  # 1e-6 chord of control-point / handle travel
         fd = []
         for e in np.eye(b.size):
-            plus = _aero(neuralfoil, module, problem.study.evaluate(b + h * e)[0])
-            minus = _aero(neuralfoil, module, problem.study.evaluate(b - h * e)[0])
+            plus = _aero(neuralfoil, f, problem.study.evaluate(b + h * e)[0])
+            minus = _aero(neuralfoil, f, problem.study.evaluate(b - h * e)[0])
             fd.append((plus - minus) / (2 * h))
         fd = np.array(fd).T  # (4, n_dof): C_L, C_d, C_m, confidence
         for k, what in enumerate(("C_L", "C_d", "C_m", "confidence")):
@@ -247,7 +247,7 @@ def test_chained_gradients_match_central_differences_of_the_whole_chain(run, neu
             assert scale > 0, (name, what)
             assert np.abs(grads[k] - fd[k]).max() <= 1e-5 * scale, (name, what, grads[k], fd[k])
         # and the objective SLSQP saw is C_d / C_d0 with that gradient
-        f, g = problem.objective(b)
+        _, g = problem.objective(b)
         assert g == pytest.approx(fd[1] / problem.reference[1], rel=1e-5, abs=1e-5 * np.abs(g).max())
 
 
@@ -261,6 +261,7 @@ def _dense_area(curves) -> float:
 
 def test_constraints_hold_at_the_optimum(run, neuralfoil):
     module, results, _ = run
+    f = results.report["slsqp"]["flow"]
     table = results.report["slsqp"]["table"]
     assert [r["parameterization"] for r in table] == ["NURBS-12", "RBF-4"]
     for name, problem in results.problems.items():
@@ -269,8 +270,8 @@ def test_constraints_hold_at_the_optimum(run, neuralfoil):
         b0, b = np.zeros(problem.param.size), np.asarray(run_["b"])
         lower, upper = problem.param.bounds
         assert np.all(b >= np.asarray(lower) - 1e-12) and np.all(b <= np.asarray(upper) + 1e-12)
-        c0 = _aero(neuralfoil, module, problem.study.evaluate(b0)[0])
-        c = _aero(neuralfoil, module, problem.study.evaluate(b)[0])
+        c0 = _aero(neuralfoil, f, problem.study.evaluate(b0)[0])
+        c = _aero(neuralfoil, f, problem.study.evaluate(b)[0])
         assert c[0] >= c0[0] * (1 - 1e-6), name  # C_L >= C_L0
         assert c[2] >= c0[2] - 1e-6 * abs(c0[2]), name  # C_m >= C_m0
         assert c[3] >= module.CONFIDENCE_MIN - 1e-6, name

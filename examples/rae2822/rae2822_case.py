@@ -478,8 +478,8 @@ def rbf_parameterization(curves, n_per_side: int) -> Parameterization:
     return Parameterization(list(curves), jm.DesignSpace([step], dofs))
 
 
-def make_studies(airfoil: Airfoil, names) -> tuple[list[Study], NeuralFoil]:
-    nf = NeuralFoil.on(airfoil.curves(10))
+def make_studies(airfoil: Airfoil, names, flow: dict = FLOW) -> tuple[list[Study], NeuralFoil]:
+    nf = NeuralFoil.on(airfoil.curves(10), flow=flow)
     studies = []
     for name in names:
         kind, dof = name.split("-")
@@ -585,7 +585,7 @@ def run_slsqp(problem: Problem, maxiter: int) -> dict:
     }
 
 
-def transonic_check(coordinates: np.ndarray) -> dict:
+def transonic_check(coordinates: np.ndarray, flow: dict = FLOW) -> dict:
     """AeroSandbox's empirical compressible wrapper of NeuralFoil at the SU2 case's Mach (diagnostic)."""
     import aerosandbox as asb
     from aerosandbox.geometry.airfoil.airfoil_families import get_kulfan_parameters
@@ -594,11 +594,11 @@ def transonic_check(coordinates: np.ndarray) -> dict:
     af = asb.KulfanAirfoil(lower_weights=k["lower_weights"], upper_weights=k["upper_weights"],
                            leading_edge_weight=k["leading_edge_weight"], TE_thickness=k["TE_thickness"])
     r = af.get_aero_from_neuralfoil(SU2_CASE["alpha_deg"], SU2_CASE["Re"], mach=SU2_CASE["mach"],
-                                    model_size=FLOW["model_size"])
+                                    model_size=flow["model_size"])
     return {key: float(np.squeeze(r[key])) for key in ("CL", "CD", "CM", "mach_crit", "mach_dd", "Cpmin_0")}
 
 
-def plot_slsqp(path: Path, results: dict, shapes: dict) -> None:
+def plot_slsqp(path: Path, results: dict, shapes: dict, flow: dict = FLOW) -> None:
     """Convergence, C_d reached per DoF count, and the optimal shapes' y change (name -> (xy0, xy))."""
     import matplotlib
 
@@ -637,10 +637,12 @@ def plot_slsqp(path: Path, results: dict, shapes: dict) -> None:
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xlabel("x / c")
         ax.set_ylabel("y - y (b = 0)   [chord]")
-        ax.set_title(f"optimal shapes, {side} side (NeuralFoil, M = 0, Re {FLOW['Re']:.2g}, "
-                     f"alpha {FLOW['alpha_deg']} deg)", fontsize=10)
+        ax.set_title(f"optimal shapes, {side} side", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
+    trip = "free transition (e^9)" if flow["xtr_upper"] >= 1.0 else f"tripped at x/c {flow['xtr_upper']}"
+    fig.suptitle(f"min C_d s.t. C_L, C_m, area >= reference: NeuralFoil ({flow['model_size']}), M = 0, "
+                 f"Re {flow['Re']:.2g}, alpha {flow['alpha_deg']} deg, {trip}", fontsize=10)
     fig.tight_layout()
     _atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=72))
     plt.close(fig)
@@ -664,11 +666,18 @@ def main(argv=None) -> Results:
     ap.add_argument("--quick", action="store_true",
                     help="reduced run: no PE, NURBS-12 and RBF-4 only")
     ap.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated subset of {', '.join(PARTS)}")
+    ap.add_argument("--trip", type=float, default=None,
+                    help="NeuralFoil: forced transition at this x/c on both sides (default: free, e^9)")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
         raise ValueError(f"--parts: unknown part(s) {unknown}; choose from {list(PARTS)}")
+    flow = dict(FLOW)
+    if args.trip is not None:
+        if not 0.0 < args.trip <= 1.0:
+            raise ValueError(f"--trip must be in (0, 1], got {args.trip}")
+        flow["xtr_upper"] = flow["xtr_lower"] = float(args.trip)
     if args.quick and "pe" in parts:
         parts.remove("pe")
     out = Path(args.out)
@@ -736,7 +745,7 @@ def main(argv=None) -> Results:
         names = ["NURBS-12", "RBF-4"] if args.quick else [f"NURBS-{d}" for d in NURBS_POINTS] + [
             f"RBF-{d}" for d in RBF_PER_SIDE]
         maxiter = 300
-        studies, nf = make_studies(airfoil, names)
+        studies, nf = make_studies(airfoil, names, flow)
         results, shapes = {}, {}
         for study in studies:
             problems[study.name] = Problem(study, nf)
@@ -748,7 +757,7 @@ def main(argv=None) -> Results:
             _write_json(out / f"optimum_{study.name}_curves.json", curves_json(optimum))
             report["files"] += [f"optimum_{study.name}.step", f"optimum_{study.name}_curves.json"]
         reference_xy = np.asarray(nf.coordinates(curves))
-        plot_slsqp(out / "slsqp.png", results, shapes)
+        plot_slsqp(out / "slsqp.png", results, shapes, flow)
         report["files"].append("slsqp.png")
         import neuralfoil
 
@@ -757,7 +766,7 @@ def main(argv=None) -> Results:
                   "success": r["success"], "active": r["active"]} for n, r in results.items()]
         report["slsqp"] = {
             "tool": f"NeuralFoil {neuralfoil.__version__} (get_aero_from_kulfan_parameters)",
-            "flow": FLOW,
+            "flow": flow,
             "su2_case_conditions_not_used": SU2_CASE,
             "problem": "min C_d  s.t.  C_L >= C_L0, C_m >= C_m0, area >= A0, confidence >= "
                        f"{CONFIDENCE_MIN}; |b| <= {BOUND} ({BOUND * SCALE} chord); LE and TE fixed",
@@ -769,7 +778,7 @@ def main(argv=None) -> Results:
             "transonic_diagnostic": {
                 "what": "AeroSandbox's empirical compressible wrapper "
                         f"(KulfanAirfoil.get_aero_from_neuralfoil) at M {SU2_CASE['mach']}: not optimized",
-                "reference": transonic_check(reference_xy),
+                "reference": transonic_check(reference_xy, flow),
             },
         }
         timings["slsqp"] = time.perf_counter() - t
