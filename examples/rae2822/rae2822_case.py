@@ -50,6 +50,7 @@ for the tests.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import json
 import time
@@ -107,6 +108,7 @@ def _write_json(path: Path, data) -> None:
     _atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(data, indent=2) + "\n"))
 
 
+@functools.lru_cache(maxsize=1)
 def _effectiveness_module():
     spec = importlib.util.spec_from_file_location("rae2822_effectiveness", EFFECTIVENESS)
     module = importlib.util.module_from_spec(spec)
@@ -319,7 +321,7 @@ def mesh_part(airfoil: Airfoil, design: jm.DesignSpace, b, out: Path) -> tuple[d
         "quality": {"cells": q.n_cells, "inverted": q.n_inverted, "min_area_ratio": q.min_ratio,
                     "min_area": q.min_measure, "worst": list(q.worst) if q.worst else None,
                     "summary": q.summary()},
-        "volume_sources": int(np.asarray(volume.sources).shape[0]) if hasattr(volume, "sources") else None,
+        "volume_sources": int(np.asarray(volume.source_indices).shape[0]),
     }
     return report, param
 
