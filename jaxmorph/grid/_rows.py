@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..nurbs import NurbsCurve, NurbsSurface, local_basis_numpy
+from ..nurbs import curve_derivatives_numpy as nurbs_curve_derivatives_numpy
 
 __all__ = ["apply_rows", "curve_rows", "surface_rows"]
 
@@ -103,46 +104,7 @@ def surface_points_numpy(surface: NurbsSurface, u, v) -> np.ndarray:
     return _apply_numpy(idx, nw, pts) / nw.sum(1, keepdims=True)
 
 
-def _hodograph(points: np.ndarray, knots: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
-    """Control points and knots of the derivative of a (homogeneous) B-spline."""
-    n = points.shape[0]
-    den = knots[p + 1:p + n] - knots[1:n]
-    safe = np.where(den > 0, den, 1.0)
-    q = p * (points[1:] - points[:-1]) / safe[:, None]
-    q = np.where((den > 0)[:, None], q, 0.0)
-    return q, knots[1:-1]
-
-
-def _bspline_numpy(points: np.ndarray, knots: np.ndarray, p: int, t: np.ndarray) -> np.ndarray:
-    span, values = local_basis_numpy(t, knots, p)
-    idx = span[:, None] - p + np.arange(p + 1)[None, :]
-    return _apply_numpy(idx, values, points)
-
-
 def curve_derivatives_numpy(curve: NurbsCurve, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``C, C', C''`` at ``t`` (numpy, exact rational derivatives via hodographs)."""
-    t = np.asarray(t, dtype=np.float64).ravel()
-    p = curve.degree
-    knots = np.asarray(curve.knots, dtype=np.float64)
-    pts = np.asarray(curve.control_points, dtype=np.float64)
-    d = pts.shape[1]
-    if curve.weights is None:
-        hom = pts
-    else:
-        w = np.asarray(curve.weights, dtype=np.float64)
-        hom = np.concatenate([pts * w[:, None], w[:, None]], axis=1)
-    a0 = _bspline_numpy(hom, knots, p, t)
-    q1, k1 = _hodograph(hom, knots, p)
-    a1 = _bspline_numpy(q1, k1, p - 1, t) if p >= 1 else np.zeros_like(a0)
-    if p >= 2:
-        q2, k2 = _hodograph(q1, k1, p - 1)
-        a2 = _bspline_numpy(q2, k2, p - 2, t)
-    else:
-        a2 = np.zeros_like(a0)
-    if curve.weights is None:
-        return a0, a1, a2
-    w0, w1, w2 = a0[:, d:], a1[:, d:], a2[:, d:]
-    c0 = a0[:, :d] / w0
-    c1 = (a1[:, :d] - w1 * c0) / w0
-    c2 = (a2[:, :d] - 2 * w1 * c1 - w2 * c0) / w0
-    return c0, c1, c2
+    """``C, C', C''`` at ``t`` (numpy; `jaxmorph.nurbs.curve_derivatives_numpy`, rational included)."""
+    d = nurbs_curve_derivatives_numpy(curve, t, 2)
+    return d[:, 0], d[:, 1], d[:, 2]
