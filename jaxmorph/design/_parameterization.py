@@ -454,7 +454,12 @@ class Parameterization:
                 return (sum(c.control_points.shape[0] for c in ref), ref[0].control_points.shape[1])
             return (sum(f.surface.control_points.shape[0] * f.surface.control_points.shape[1]
                         for f in ref.faces), 3)
-        return tuple(jax.eval_shape(lambda x: self._output(self._stages, x, output), b).shape)
+        key = ("shape", output)  # a callable's shape is traced once, like its compiled functions
+        shape = self._compiled.get(key)
+        if shape is None:
+            shape = tuple(jax.eval_shape(lambda x: self._output(self._stages, x, output), b).shape)
+            self._compiled[key] = shape
+        return shape
 
     def normals(self) -> np.ndarray:
         """Unit normals (N, dim) of the surface grid's nodes on the reference model.
