@@ -70,7 +70,12 @@ def draw(path: Path, case, param, models: dict, reports: dict) -> None:
     fig, axes = plt.subplots(1, 4, figsize=(19, 4.6), gridspec_kw={"width_ratios": [1.2, 1.2, 1.3, 1.3]})
     styles = (("0.55", "reference", "--"), ("tab:blue", "morphed", "-"))
     result = param.design.morph(np.zeros((1, 3)), param.design.displacements(case.b))
-    for ax, y in zip(axes[:2], (1.0, 2.0)):
+    # the sections: at the span stations of the last step's handles (two of them)
+    stations = np.unique(np.round(np.asarray(param.design.steps[-1].handles)[:, 1], 3))
+    if stations.size < 2:
+        lo, hi = (np.asarray(a)[1] for a in param.reference.bounding_box())
+        stations = np.array([lo + (hi - lo) / 3, lo + 2 * (hi - lo) / 3])
+    for ax, y in zip(axes[:2], stations[[0, -1]]):
         for brep, (colour, label, ls) in zip((param.reference, repaired), styles):
             sec = _section(brep.faces[main].surface, y)
             ax.plot(sec[:, 0], sec[:, 2], ls, color=colour, label=label)
@@ -79,8 +84,9 @@ def draw(path: Path, case, param, models: dict, reports: dict) -> None:
             if np.any(near):
                 for pts, colour, what in ((h.initial, "tab:green", "initial"), (h.final, "tab:red", "final")):
                     p = np.asarray(pts)[near]
-                    ax.scatter(p[:, 0], p[:, 2], c=colour, s=16, label=f"step {s + 1} handles: {what}")
-        ax.set_title(f"wing section near y = {y:g} (untrimmed skin)")
+                    ax.scatter(p[:, 0], p[:, 2], c=colour, s=18, marker="so^D"[s % 4],
+                               label=f"step {s + 1} handles: {what}")
+        ax.set_title(f"section near y = {y:g} (untrimmed skin)")
         ax.set_xlabel(f"x [{unit}]")
         ax.set_ylabel(f"z [{unit}]")
         ax.set_aspect("equal", adjustable="datalim")
