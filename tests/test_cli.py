@@ -324,7 +324,8 @@ def test_check_exit_codes(small, demo_run, capsys):
 
 
 def test_gradient_is_the_transposed_jacobian_product(small, demo_run, tmp_path, capsys):
-    from jaxmorph.cli._case import build, load_case, read_gradient
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.cli._run import build, read_gradient
     from jaxmorph.io import read_mesh, write_sensitivity
 
     nodes = read_mesh(small / "surface.vtu").points

@@ -145,7 +145,8 @@ def draw(path: Path, case, param, models: dict, reports: dict) -> None:
 
 def run_demo(out_dir="jaxmorph-demo", progress: bool = True, case_file=None) -> dict:
     """Run the bundled wing-body case into ``out_dir``; returns the report (also ``report.json``)."""
-    from ._case import load_case, run_morph
+    from ._case import load_case
+    from ._run import run_morph
 
     case = load_case(case_file or bundled_case(), out_dir=out_dir)
 

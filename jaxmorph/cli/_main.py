@@ -85,7 +85,7 @@ def _load(args: argparse.Namespace):
 
 
 def _morph(args: argparse.Namespace) -> int:
-    from ._case import run_morph
+    from ._run import run_morph
 
     report = run_morph(_load(args), progress=not args.quiet)
     _summary(report)
@@ -93,7 +93,7 @@ def _morph(args: argparse.Namespace) -> int:
 
 
 def _project(args: argparse.Namespace) -> int:
-    from ._case import run_project
+    from ._run import run_project
 
     r = run_project(_load(args), force=args.force, progress=not args.quiet)
     print(f"projection cache: {r['cache']} ({'valid, reused' if r['reused'] else 'written'}; "
@@ -102,7 +102,7 @@ def _project(args: argparse.Namespace) -> int:
 
 
 def _gradient(args: argparse.Namespace) -> int:
-    from ._case import run_gradient
+    from ._run import run_gradient
 
     r = run_gradient(_load(args), args.sensitivity, marker=args.marker, out=args.out, progress=not args.quiet)
     width = max(len(n) for n in r["names"])
@@ -113,7 +113,7 @@ def _gradient(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from ._case import run_check
+    from ._run import run_check
 
     dofs = None if args.dofs is None else [int(k) for k in args.dofs.split(",") if k.strip()]
     r = run_check(_load(args), dofs=dofs, step=args.step, tolerance=args.tolerance,
