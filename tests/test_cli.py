@@ -155,7 +155,7 @@ def _broken(small, tmp_path, old: str, new: str) -> tuple[Path, str]:
     # wrong types
     ("sigma = 2.4", 'sigma = "wide"', "steps[0].sigma", "sigma =", "finite number"),
     ("scale = 0.05\nlower", "scale = [0.05]\nlower", "dofs[1].scale", "scale = [0.05]", "number"),
-    ("[0.5, 2.4, -0.3]]", "[0.5, 2.4]]", "steps[0].handles[1]", "handles =", "3 numbers"),
+    ("[0.5, 2.4, -0.3]]", "[0.5, 2.4]]", "steps[0].handles[1]", "           [0.5, 2.4]]", "3 numbers"),
     # a face that is not in the model
     ('deformable = "all"', "deformable = [0, 7]", "model.deformable[1]", "deformable =", "out of range"),
     # an unknown kernel, an unknown key, a handle and a direction out of range

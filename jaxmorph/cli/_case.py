@@ -117,15 +117,15 @@ class _Lines:
         counts: dict[str, int] = {}
         prefix = ""
         in_string = False
-        depth = 0  # open brackets of a multi-line value
+        value = None  # [dotted key, bracket depth, element count] of a value still open
         for number, line in enumerate(text.splitlines(), start=1):
             if line.count('"""') % 2 or line.count("'''") % 2:
                 in_string = not in_string
                 continue
             if in_string:
                 continue
-            if depth > 0:
-                depth += _bracket_balance(line)
+            if value is not None:
+                value = self._elements(value, line, number)
                 continue
             m = _HEADER.match(line)
             if m and "=" not in line.split("#")[0]:
@@ -143,7 +143,22 @@ class _Lines:
                 path = ".".join(_key_parts(k.group(1)))
                 full = f"{prefix}.{path}" if prefix else path
                 self.where.setdefault(full, number)
-                depth = max(0, _bracket_balance(line[k.end():]))
+                value = self._elements([full, 0, 0], line[k.end():], number)
+
+    def _elements(self, value: list, text: str, number: int):
+        """Follow an array over a line: the line of each entry that is itself an array
+        (``handles[2]``); returns the still open value or None."""
+        full, depth, count = value
+        text = re.sub(r"\"[^\"]*\"|'[^']*'", '""', text).split("#")[0]
+        for ch in text:
+            if ch in "[{":
+                depth += 1
+                if depth == 2:
+                    self.where.setdefault(f"{full}[{count}]", number)
+                    count += 1
+            elif ch in "]}":
+                depth -= 1
+        return [full, depth, count] if depth > 0 else None
 
     def line(self, path: str) -> int | None:
         while path:
@@ -154,11 +169,6 @@ class _Lines:
                 return self.where.get(path)
             path = path[:cut]
         return None
-
-
-def _bracket_balance(text: str) -> int:
-    text = re.sub(r"\"[^\"]*\"|'[^']*'", "", text).split("#")[0]
-    return text.count("[") + text.count("{") - text.count("]") - text.count("}")
 
 
 # ----------------------------------------------------------------------------- the case
