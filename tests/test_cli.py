@@ -166,7 +166,9 @@ def _broken(small, tmp_path, old: str, new: str) -> tuple[Path, str]:
     # a design vector of the wrong length, and one outside its bounds
     ("b = [1.0, -0.5]", "b = [1.0]", "design.b", "b =", "2 design variables"),
     ("b = [1.0, -0.5]", "b = [1.0, -5.0]", "design.b", "b =", "outside"),
-    # an output on top of an input
+    # a cache or an output on top of an input
+    ('surface = "surface.vtu"', 'surface = "surface.vtu"\ncache = "wing.step"', "grid.cache", "cache =",
+     "not an input"),
     ('dir = "out"', 'dir = "."\nstep = "wing.step"  # over the input', "outputs.step",
      'step = "wing.step"  #', "input"),
 ])

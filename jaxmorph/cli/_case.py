@@ -421,6 +421,9 @@ def load_case(path, *, out_dir=None) -> Case:
     if grid is not None:
         cache = case.get(grid, "grid", "cache", "str", None)
         case.cache = (case.folder / cache).resolve() if cache else folder / "surface_projection.npz"
+        if case.cache.suffix != ".npz" or case.cache in case.inputs():
+            raise case.error("grid.cache", f"{case.cache}: the projection cache must be a .npz file "
+                             "that is not an input of the case")
 
     # [check]
     check = case.get(data, "", "check", "table", {})
