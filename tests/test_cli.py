@@ -356,6 +356,14 @@ def test_gradient_is_the_transposed_jacobian_product(small, demo_run, tmp_path, 
     assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(tmp_path / "dFdx.npz"),
                  "--out", str(out_json), "--quiet"]) == 0
     np.testing.assert_allclose(read_gradient(out_json)[1], dFdb, rtol=1e-13)
+    # an SU2 surface_adjoint.csv (PointID = the node's number in the grid file, shuffled rows)
+    su2 = tmp_path / "surface_adjoint.csv"
+    rows = np.random.default_rng(4).permutation(len(nodes))
+    su2.write_text('"PointID","x","y","z","Sensitivity_x","Sensitivity_y","Sensitivity_z"\n' + "".join(
+        f"{i}," + ",".join(f"{v:.17g}" for v in (*nodes[i], *g[i])) + "\n" for i in rows))
+    assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(su2), "--out",
+                 str(tmp_path / "su2.csv"), "--quiet"]) == 0
+    np.testing.assert_allclose(read_gradient(tmp_path / "su2.csv")[1], dFdb, rtol=1e-13)
     before = sens.read_bytes()
     assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(sens), "--out", str(sens),
                  "--quiet"]) == 2
@@ -384,3 +392,29 @@ def test_project_reuses_a_valid_cache_and_refuses_a_stale_one(small, demo_run, t
     written = cache.stat().st_mtime_ns
     assert main(["project", str(tmp_path / "case.toml"), "--quiet"]) == 0
     assert "valid, reused" in capsys.readouterr().out and cache.stat().st_mtime_ns == written
+
+
+def test_volume_grid_follows_the_wall(small, tmp_path):
+    from scipy.spatial import Delaunay
+
+    from jaxmorph.io import Mesh, read_mesh, write_mesh
+
+    # a volume "grid": the surface nodes first (the wall marker's triangles), then points around
+    surface = read_mesh(small / "surface.vtu")
+    n = len(surface.points)
+    rng = np.random.default_rng(0)
+    lo, hi = surface.points.min(0) - 0.5, surface.points.max(0) + 0.5
+    points = np.concatenate([surface.points, lo + (hi - lo) * rng.random((100, 3))])
+    write_mesh(Mesh(points, {"tetra": Delaunay(points).simplices.astype(np.int64)},
+                    {"wall": {"triangle": surface.cells["triangle"]}}), tmp_path / "volume.vtu")
+    (tmp_path / "wing.step").symlink_to(small / "wing.step")
+    text = SMALL_CASE.replace('surface = "surface.vtu"', 'volume = "volume.vtu"\nvolume_marker = "wall"')
+    (tmp_path / "case.toml").write_text(text)
+    before = (tmp_path / "volume.vtu").read_bytes()
+    assert main(["morph", str(tmp_path / "case.toml"), "--quiet"]) == 0
+    volume, wall = read_mesh(tmp_path / "out" / "volume.vtu"), read_mesh(tmp_path / "out" / "surface.vtu")
+    np.testing.assert_allclose(volume.points[:n], wall.points, rtol=0, atol=1e-13)
+    moved = np.linalg.norm(volume.points - points, axis=1)
+    assert moved[:n].max() > 1e-2 and 0 < moved[n:].max() < moved[:n].max()
+    np.testing.assert_array_equal(volume.markers["wall"]["triangle"], surface.cells["triangle"])
+    assert (tmp_path / "volume.vtu").read_bytes() == before
