@@ -9,9 +9,10 @@ Writes, into ``jaxmorph/cli/data/`` (or the folder given):
   junction);
 * ``wing_body_surface.vtu``: a coarse triangular surface grid of that STEP
   file made with gmsh (a uniform element size; Delaunay), a few thousand
-  nodes.  The demo reads this file, so gmsh is needed only here.
+  nodes (1771 at the default size).  The demo reads this file, so gmsh is
+  needed only here.
 
-    python examples/wing_body/make_grid.py [--size 0.12] [--out FOLDER]
+    python examples/wing_body/make_grid.py [--size 0.09] [--out FOLDER]
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def gmsh_triangles(step_path: Path, size: float) -> tuple[np.ndarray, np.ndarray
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=float, default=0.12, help="gmsh element size (model units)")
+    ap.add_argument("--size", type=float, default=0.09, help="gmsh element size (model units)")
     ap.add_argument("--out", default=str(HERE.parents[1] / "jaxmorph" / "cli" / "data"),
                     help="output folder (default: the package's data folder)")
     args = ap.parse_args(argv)
