@@ -751,7 +751,8 @@ class Cylinder(eqx.Module):
                                ("radius", radius, ()), ("depth", depth, ())):
             if a.shape != shape:
                 raise ValueError(f"Cylinder {name} must have shape {shape}, got {a.shape}")
-        if not _is_traced(direction) and not float(jnp.linalg.norm(direction)) > 0:
+        # checked in NumPy: inside a jit trace even jnp operations on constants give tracers
+        if not _is_traced(direction) and not float(np.linalg.norm(np.asarray(direction))) > 0:
             raise ValueError("Cylinder direction must be non-zero")
         for name, a in (("radius", radius), ("depth", depth)):
             if not _is_traced(a) and not float(a) >= 0:
