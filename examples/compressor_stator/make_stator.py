@@ -11,10 +11,16 @@ trailing-edge strip.  This is the configuration ``jaxmorph.Retrim`` needs to
 morph the blade while hub and shroud stay surfaces of revolution (the
 modelling rule: the deformable blade surface extends past the fixed ones).
 
-    python examples/compressor_stator/make_stator.py [OUTPUT]
+    python examples/compressor_stator/make_stator.py [OUTPUT] [--scale S]
 
 writes ``stator.step`` next to this script (or to OUTPUT).  Lengths are
-model units (the blade's chord is 0.3; the STEP file says millimetres).
+model units: by default the blade's chord is 0.3 and the hub radius 0.5
+(the STEP file says millimetres, so it reads as a tiny model).  ``scale``
+(``stator(scale=S)``, ``--scale S``) multiplies every length: ``1000``
+reads the model units as metres and builds it in millimetres (chord
+300 mm, hub radius 500 mm, span about 400 mm), the size at which the
+fixture holes of ``stator_case.py`` (5 mm radius, 60 mm apart) fit inside
+the blade.  The default ``1`` is what the re-trimming tests use.
 """
 
 from __future__ import annotations
@@ -52,13 +58,16 @@ def naca4(code: str, n: int = 25) -> tuple[np.ndarray, np.ndarray]:
     return upper, lower
 
 
-def blade_section(code: str, chord: float, z: float, x_le: float, stagger_deg: float) -> cq.Wire:
+def blade_section(code: str, chord: float, z: float, x_le: float, stagger_deg: float,
+                  scale: float = 1.0) -> cq.Wire:
     """A closed section in the plane ``Z = z``: spline TE(upper) -> LE -> TE(lower) and a TE segment.
 
     The airfoil's chord lies in the (x, y) plane, turned by the stagger
-    angle about the leading edge; the camber bows towards +y.
+    angle about the leading edge; the camber bows towards +y.  ``scale``
+    multiplies the chord, z and x_le.
     """
     upper, lower = naca4(code)
+    chord, z, x_le = chord * scale, z * scale, x_le * scale
     pts = np.concatenate([upper[::-1], lower[1:]]) * chord
     c, s = math.cos(math.radians(stagger_deg)), math.sin(math.radians(stagger_deg))
     xy = np.stack([c * pts[:, 0] - s * pts[:, 1], s * pts[:, 0] + c * pts[:, 1]], axis=1)
@@ -67,9 +76,9 @@ def blade_section(code: str, chord: float, z: float, x_le: float, stagger_deg: f
     return cq.Wire.assembleEdges([cq.Edge.makeSpline(vecs), cq.Edge.makeLine(vecs[-1], vecs[0])])
 
 
-def blade(sections=BLADE_SECTIONS) -> cq.Solid:
-    """The lofted blade: skin, trailing-edge strip, root and tip caps."""
-    solid = cq.Solid.makeLoft([blade_section(*s) for s in sections], False)
+def blade(sections=BLADE_SECTIONS, scale: float = 1.0) -> cq.Solid:
+    """The lofted blade: skin, trailing-edge strip, root and tip caps (lengths times ``scale``)."""
+    solid = cq.Solid.makeLoft([blade_section(*s, scale=scale) for s in sections], False)
     if not solid.isValid():
         raise RuntimeError("blade: the loft is not valid")
     return solid
@@ -87,11 +96,23 @@ def ring(x, r_flow, r_wall: float) -> cq.Solid:
     return profile.revolve(360.0, (0, 0, 0), (1, 0, 0)).val()
 
 
-def stator() -> cq.Solid:
-    """Hub ring, blade and shroud ring fused into one solid."""
-    hub = ring(HUB_X, HUB_R, 0.3)
-    shroud = ring(HUB_X, SHROUD_R, 1.1)
-    fused = hub.fuse(blade()).fuse(shroud).clean()
+def _checked_scale(scale) -> float:
+    try:
+        value = float(scale)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"scale must be a positive number, got {scale!r}") from exc
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"scale must be a positive number, got {scale!r}")
+    return value
+
+
+def stator(scale: float = 1.0) -> cq.Solid:
+    """Hub ring, blade and shroud ring fused into one solid; every length times ``scale``."""
+    k = _checked_scale(scale)
+    x = [k * a for a in HUB_X]
+    hub = ring(x, [k * r for r in HUB_R], k * 0.3)
+    shroud = ring(x, [k * r for r in SHROUD_R], k * 1.1)
+    fused = hub.fuse(blade(scale=k)).fuse(shroud).clean()
     solids = fused.Solids()
     if len(solids) != 1 or not solids[0].isValid():
         raise RuntimeError("stator: the union is not one valid solid")
@@ -99,8 +120,14 @@ def stator() -> cq.Solid:
 
 
 def main(argv: list[str]) -> int:
-    out = Path(argv[1]) if len(argv) > 1 else Path(__file__).with_name("stator.step")
-    cq.exporters.export(cq.Workplane().add(stator()), str(out))
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("output", nargs="?", default=str(Path(__file__).with_name("stator.step")))
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply every length (1000: millimetres)")
+    args = ap.parse_args(argv[1:])
+    out = Path(args.output)
+    cq.exporters.export(cq.Workplane().add(stator(args.scale)), str(out))
     print(f"wrote {out}")
     return 0
 
