@@ -29,7 +29,7 @@ Fixture holes (the constraint)
 Two cylinders of material, radius 5 mm and depth 20 mm, starting on the
 hub surface and pointing radially outwards into the blade, centred between
 the two blade sides at 10 mm above the hub, at 25 % and 62 % of the axial
-chord (about 95 mm apart; at least 60 mm is required and checked).  They
+chord (about 110 mm apart; at least 60 mm is required and checked).  They
 are fixed in space; the blade moves around them.  Constraint per hole:
 
 $$c_k(b) = d\big(\mathrm{cylinder}_k,\ \mathrm{blade}(b)\big) - m \ge 0, \qquad m = 1\ \mathrm{mm},$$
@@ -484,10 +484,11 @@ def plot(path: Path, case: Case, fns: Functions, designs: dict, phases: list[dic
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5))
     ref_surfaces = fns.surfaces
     styles = {"reference": ("k", "-"), "phase 1 (6 DoF)": ("C0", "--"), "final (30 DoF)": ("C3", "-")}
-    for ax, r in zip(axes.ravel()[:3], SECTION_RADII):
+    panels = list(axes[0]) + [axes[1, 2]]  # three sections and a close-up of the rear hole
+    for k_panel, (ax, r) in enumerate(zip(panels, SECTION_RADII + SECTION_RADII[:1])):
         for name, b in designs.items():
             cps = fns.control_points(b)
             surfs = [eqx.tree_at(lambda s: s.control_points, s0, np.asarray(c))
@@ -505,12 +506,17 @@ def plot(path: Path, case: Case, fns: Functions, designs: dict, phases: list[dic
                 ax.add_patch(plt.Circle((c[0], r * float(azimuth(c))), HOLE_RADIUS, fill=False, color="C2",
                                         lw=1.5))
             ax.plot([], [], "o", mfc="none", color="C2", label="fixture holes (r 5 mm)")
-        ax.set_title(f"blade section at r = {r:.0f} mm")
+        ax.set_title(f"blade section at r = {r:.0f} mm" + (" (rear hole)" if k_panel == 3 else ""))
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("r * azimuth (mm)")
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if k_panel == 3:
+            c = np.asarray(case.holes[1].point) + HOLE_MID * np.asarray(case.holes[1].direction)
+            ax.set_xlim(c[0] - 25, c[0] + 25)
+            ax.set_ylim(r * float(azimuth(c)) - 20, r * float(azimuth(c)) + 20)
+        else:
+            ax.legend(fontsize=7)
     # handles, initial and final, in the unrolled (x, r * azimuth) plane
     ax = axes[1, 0]
     b = designs["final (30 DoF)"]
@@ -522,6 +528,9 @@ def plot(path: Path, case: Case, fns: Functions, designs: dict, phases: list[dic
         ax.scatter(final[:, 0], radius(final) * azimuth(final), s=size, color="C3",
                    label=f"step {k + 1} handles, final")
     ax.set_title("handles (sizes: step 1 large, step 2 small)")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("r * azimuth (mm)")
+    ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax = axes[1, 1]
     start = 0
@@ -537,7 +546,7 @@ def plot(path: Path, case: Case, fns: Functions, designs: dict, phases: list[dic
     ax.legend(fontsize=8)
     fig.tight_layout()
     with atomic_output(Path(path), suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=80)
+        fig.savefig(tmp, format="png", dpi=70)
     plt.close(fig)
 
 
