@@ -40,8 +40,9 @@ $$F(b) = \frac{W(b)}{W(0)}, \qquad
     = \iint (4H^2 - 2K)\, |S_u \times S_v|\, du\, dv,$$
 
 with H and K the mean and Gaussian curvature from the first and second
-fundamental forms, integrated by Gauss-Legendre quadrature (3 x 3 points
-per knot span) on every face.  W falls when the elbows straighten and
+fundamental forms, integrated by Gauss-Legendre quadrature (ceil(3p/2)
+points per knot span along a direction of degree p: 5 x 5 on the bicubic
+duct) on every face.  W falls when the elbows straighten and
 when the section grows (for a tube of radius r it is about 2 pi L / r plus
 the centreline's bending energy weighted by pi r), so the enclosed volume V
 is bounded (SLSQP ``ineq``, c >= 0):
@@ -54,14 +55,22 @@ is bounded (SLSQP ``ineq``, c >= 0):
   look): the morph acts on control points and does not keep the three
   poles across the seam collinear by itself (random step-2 designs creased
   it by 1.7 deg; `jaxmorph.G1Repair` removes that, to 0.001 deg, but made
-  the quick case's gradient 25x slower).  The U-bend has no seam: its
+  one evaluation of the quick duct 70x slower, 0.5 s against 7 ms).  The U-bend has no seam: its
   faces meet at corners, so there J = 0.
 
-V is `jaxmorph.design.volume` of the wall (``check_closed=False``, origin
-at the inlet's centre) plus the constant flux through the fixed outlet
-section (a fan of triangles to its centre); its Jacobian is
-``param.jacobian(b, output=...)`` (``jax.jacfwd``), the objective's
-gradient ``param.gradient(b, 1.0, output=...)`` (``jax.vjp``).
+V is the divergence-theorem flux through the wall, (1/3) of the integral
+of (S - o) . n dA with o the inlet's centre, by Gauss quadrature over each
+face's whole parameter rectangle (the faces are untrimmed; ceil(3p/2)
+points per span and direction of degree p, exact for these polynomial
+faces; the same points as W), plus the constant fluxes through the two
+fixed sections (fans of triangles to their centres).  The full run checks
+it against `jaxmorph.design.volume` (Green's theorem on the trimming
+loops, ``check_closed=False``) at the start and at the optimum; that one
+is the general tool, but its reverse-mode pass took 0.14 s on the quick
+duct against 0.025 s for all three measures here (the two agreed to 1e-15).  All three
+measures (W, V, J below) are one JAX function of the morphed B-Rep: its
+value is ``param.evaluate(b, output=measures)`` and its gradient rows
+``param.gradient(b, unit rows, output=measures)`` (``jax.vjp``).
 
 Continuation: phase 1 optimises the 12 step-1 DoF (the others 0), phase 2
 all 102 from the phase-1 optimum; one `Parameterization` serves both (each
@@ -117,7 +126,7 @@ sys.path.insert(0, str(HERE))
 import make_duct  # noqa: E402
 
 MODELS = ("duct", "ubend2")
-GAUSS = 3  # Gauss points per knot span and direction (curvature energy)
+GAUSS = 3  # Gauss points per knot span along a seam
 GROWTH = 0.10  # V / V0 - 1 <= GROWTH
 STEP1_SCALE, STEP1_BOUND = 0.1, 5.0  # section widths per unit of b, bound on b
 STEP2_SCALE, STEP2_BOUND = 0.05, 2.0
@@ -141,8 +150,9 @@ class Problem:
     constraints separately.
     """
 
-    def __init__(self, param: Parameterization, measures, w0: float, v0: float, cap: float):
-        self.param, self.measures = param, measures
+    def __init__(self, param: Parameterization, measures, w0: float, v0: float, cap: float,
+                 library_volume):
+        self.param, self.measures, self.library_volume = param, measures, library_volume
         self.w0, self.v0, self.cap = w0, v0, cap
         self._key: bytes | None = None
         self._value = self._grad = None
@@ -196,11 +206,14 @@ class Case(NamedTuple):
 # -- geometry helpers --------------------------------------------------------------------------
 
 
-def _gauss_points(surface, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flattened (u, v, weight) of an n-point Gauss rule on every knot span of ``surface``."""
-    x, w = np.polynomial.legendre.leggauss(n)
+def _gauss_points(surface) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flattened (u, v, weight) of a Gauss rule on every knot span of ``surface``.
 
+    ceil(3p / 2) points along a direction of degree p: exact for the volume
+    integrand of a non-rational face (degree 3p - 1 in that direction).
+    """
     def rule(knots, degree):
+        x, w = np.polynomial.legendre.leggauss(math.ceil(3 * degree / 2))
         k = np.unique(np.asarray(knots)[degree:len(knots) - degree])
         a, b = k[:-1, None], k[1:, None]
         return (0.5 * (a + b) + 0.5 * (b - a) * x).ravel(), (0.5 * (b - a) * w).ravel()
@@ -211,12 +224,18 @@ def _gauss_points(surface, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return uu.ravel(), vv.ravel(), np.outer(wu, wv).ravel()
 
 
-def curvature_energy(brep, rules) -> jnp.ndarray:
-    r"""$\iint (\kappa_1^2 + \kappa_2^2)\,dA = \iint (4H^2 - 2K)\,|S_u \times S_v|\,du\,dv$ over all faces."""
-    total = jnp.zeros(())
+def wall_measures(brep, rules, origin) -> jnp.ndarray:
+    r"""(W, V_wall) of untrimmed faces by Gauss quadrature over their whole parameter rectangles.
+
+    $W = \iint (\kappa_1^2 + \kappa_2^2)\,dA = \iint (4H^2 - 2K)\,|S_u \times S_v|\,du\,dv$
+    (H, K from the first and second fundamental forms) and
+    $V_{wall} = \frac13 \iint (S - o) \cdot (\pm S_u \times S_v)\,du\,dv$ (minus on reversed
+    faces), the wall's part of the divergence-theorem volume.
+    """
+    w_total, v_total = jnp.zeros(()), jnp.zeros(())
     for face, (u, v, w) in zip(brep.faces, rules):
         d = face.surface.derivatives(jnp.asarray(u), jnp.asarray(v), 2)
-        su, sv = d[:, 1, 0], d[:, 0, 1]
+        x, su, sv = d[:, 0, 0], d[:, 1, 0], d[:, 0, 1]
         suu, suv, svv = d[:, 2, 0], d[:, 1, 1], d[:, 0, 2]
         e, f, g = (jnp.sum(a * b, axis=-1) for a, b in ((su, su), (su, sv), (sv, sv)))
         cross = jnp.cross(su, sv)
@@ -226,8 +245,11 @@ def curvature_energy(brep, rules) -> jnp.ndarray:
         ll, mm, nn = (jnp.sum(a * n, axis=-1) for a in (suu, suv, svv))
         gauss = (ll * nn - mm * mm) / j2
         mean = (e * nn - 2.0 * f * mm + g * ll) / (2.0 * j2)
-        total = total + jnp.sum(jnp.asarray(w) * (4.0 * mean**2 - 2.0 * gauss) * jac)
-    return total
+        weights = jnp.asarray(w)
+        w_total = w_total + jnp.sum(weights * (4.0 * mean**2 - 2.0 * gauss) * jac)
+        flux = jnp.sum(weights * jnp.sum((x - jnp.asarray(origin)) * cross, axis=-1)) / 3.0
+        v_total = v_total + (-flux if face.reversed else flux)
+    return jnp.stack([w_total, v_total])
 
 
 def _gauss_line(surface, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -367,8 +389,10 @@ def build_case(model: str = "duct", quick: bool = False, out: Path | None = None
     param = Parameterization(brep, design, repair=repair, surface_grid=nodes)
     reference = param.reference  # refined by G0Repair where it is on (same geometry)
 
-    rules = [_gauss_points(f.surface, GAUSS) for f in reference.faces]
-    breaks = volume_breakpoints(reference)
+    trimmed = [i for i, f in enumerate(reference.faces) if f.is_trimmed]
+    if trimmed or any(f.surface.is_rational for f in reference.faces):
+        raise ValueError(f"{model}: the quadrature needs untrimmed non-rational faces (trimmed: {trimmed})")
+    rules = [_gauss_points(f.surface) for f in reference.faces]
     # origin: the inlet section's centre; both sections are fixed, their fluxes constants
     rings = _section_rings(brep)
     origin = rings[0].mean(axis=0)
@@ -380,12 +404,15 @@ def build_case(model: str = "duct", quick: bool = False, out: Path | None = None
 
     def measures(b_rep):
         """(W, V - cap, J_seam): curvature energy, the wall's part of the volume, the seam's jump."""
-        w = curvature_energy(b_rep, rules)
-        v = volume(b_rep, breaks=breaks, origin=origin, check_closed=False)
-        return jnp.stack([w, v, seam_jump(b_rep, seams)])
+        return jnp.concatenate([wall_measures(b_rep, rules, origin), seam_jump(b_rep, seams)[None]])
+
+    def library_volume(b_rep):
+        """The wall's part of V by `jaxmorph.design.volume` (Green's theorem on the trimming loops)."""
+        return volume(b_rep, breaks=breaks, origin=origin, check_closed=False)
 
     w0, v_wall0, _ = (float(x) for x in param.evaluate(param.zeros(), measures))
-    problem = Problem(param, measures, w0, v_wall0 + cap, cap)
+    breaks = volume_breakpoints(reference)
+    problem = Problem(param, measures, w0, v_wall0 + cap, cap, library_volume)
     info.update({"faces": len(brep.faces), "control_points": brep.n_control_points(),
                  "diagonal": diagonal, "section_width": width, "volume0": problem.v0,
                  "curvature_energy0": w0, "outlet_inlet_flux": cap, "fixed_handles": int(fixed.shape[0]),
@@ -421,7 +448,7 @@ def _section_rings(brep, samples: int = 20000) -> tuple[np.ndarray, np.ndarray]:
 def _ordered_ring(points: np.ndarray) -> np.ndarray:
     """Points of a closed section ordered by angle about their mean (in their best-fit plane)."""
     m = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - m)
+    _, _, vt = np.linalg.svd(points - m, full_matrices=False)
     a = np.arctan2((points - m) @ vt[1], (points - m) @ vt[0])
     return points[np.argsort(a)]
 
@@ -492,6 +519,18 @@ def _jacobian_check(case: Case, J: np.ndarray, k: int, h: float = 1e-5) -> dict:
     fd = (np.asarray(param.surface_nodes(b + e)) - np.asarray(param.surface_nodes(b - e))) / (2 * h)
     err = float(np.abs(J[..., k] - fd).max() / np.abs(fd).max())
     return {"dof": k, "step": h, "max_abs_column": float(np.abs(fd).max()), "relative_error": err}
+
+
+def _volume_check(case: Case, b: np.ndarray) -> dict:
+    """V by the example's quadrature against `jaxmorph.design.volume`, at b = 0 and at ``b``."""
+    problem = case.problem
+    out = {}
+    for name, x in (("reference", np.zeros(case.param.size)), ("final", b)):
+        ours = problem.volume_ratio(x) * problem.v0
+        library = float(case.param.evaluate(x, problem.library_volume)) + problem.cap
+        out[name] = {"quadrature": ours, "jaxmorph_design_volume": library,
+                     "relative_difference": abs(ours - library) / library}
+    return out
 
 
 def _timing(case: Case, repeats: int = 3) -> dict:
@@ -610,7 +649,7 @@ def main(out_dir="double-elbow-duct", *, model: str = "duct", quick: bool = Fals
     case = build_case(model, quick, out)
     param = case.param
     n = param.size
-    maxiter = maxiter if maxiter is not None else (4 if quick else 60)
+    maxiter = maxiter if maxiter is not None else (4 if quick else 200)
     t_setup = time.perf_counter() - t_start
     if verbose:
         print(f"{model}: {param}; set-up {t_setup:.1f} s", flush=True)
@@ -670,6 +709,7 @@ def main(out_dir="double-elbow-duct", *, model: str = "duct", quick: bool = Fals
                         "normal_component_range": [float(normal_sens.min()), float(normal_sens.max())],
                         "jacobian_check": check},
         "timing": timing,
+        "volume_check": None if quick else _volume_check(case, b2),
         "phases": [phase1, phase2],
         "final": {"objective": phase2["objective"],
                   "objective_reduction": 1.0 - phase2["objective"] / phase1["objective_start"],
