@@ -55,8 +55,8 @@ is bounded (SLSQP ``ineq``, c >= 0):
   look): the morph acts on control points and does not keep the three
   poles across the seam collinear by itself (random step-2 designs creased
   it by 1.7 deg; `jaxmorph.G1Repair` removes that, to 0.001 deg, but made
-  one evaluation of the quick duct 70x slower, 0.5 s against 7 ms).  The U-bend has no seam: its
-  faces meet at corners, so there J = 0.
+  one evaluation of the quick duct 70x slower, 0.5 s against 7 ms).  The
+  U-bend has no seam: its faces meet at corners, so there J = 0.
 
 V is the divergence-theorem flux through the wall, (1/3) of the integral
 of (S - o) . n dA with o the inlet's centre, by Gauss quadrature over each
@@ -67,8 +67,8 @@ fixed sections (fans of triangles to their centres).  The full run checks
 it against `jaxmorph.design.volume` (Green's theorem on the trimming
 loops, ``check_closed=False``) at the start and at the optimum; that one
 is the general tool, but its reverse-mode pass took 0.14 s on the quick
-duct against 0.025 s for all three measures here (the two agreed to 1e-15).  All three
-measures (W, V, J below) are one JAX function of the morphed B-Rep: its
+duct against 0.025 s for all three measures here (the two agreed to
+1e-15).  All three measures (W, V, J above) are one JAX function of the morphed B-Rep: its
 value is ``param.evaluate(b, output=measures)`` and its gradient rows
 ``param.gradient(b, unit rows, output=measures)`` (``jax.vjp``).
 
@@ -84,8 +84,9 @@ written as quads (VTU, `jaxmorph.write_mesh`) before and after.
 
 Outputs (``--out DIR``), each written atomically:
 
-* ``reference.step`` (the built duct) and ``morphed.step`` (the optimum),
-  both re-read and counted in the report;
+* ``reference.step`` (the built duct; not for ``ubend2``, whose reference is
+  the file in ``tests/data``) and ``morphed.step`` (the optimum), both
+  re-read and counted in the report;
 * ``grid_reference.vtu``, ``grid_morphed.vtu``;
 * ``sensitivity.png``: normal component n . dx/db_k of one handle's
   z-displacement on the reference (red: the wall moves outwards);
@@ -97,7 +98,7 @@ Outputs (``--out DIR``), each written atomically:
 
     python examples/double_elbow_duct/duct_case.py [--quick] [--model duct|ubend2] [--out DIR]
 
-``--quick``: a coarser duct (40 control points along the path), coarser
+``--quick``: a coarser duct (24 control points along the path), coarser
 grid and 4 SLSQP iterations per phase (a test runs it).
 """
 
