@@ -561,6 +561,7 @@ def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, ver
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     case = build(out, quick)
+    stages = {"build (model, gmsh, Parameterization)": time.perf_counter() - t_start}
     param = case.param
     fns = Functions(case)
     n = param.size
@@ -573,6 +574,7 @@ def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, ver
     if cp_gap != 0.0:
         raise RuntimeError(f"blade control points: the pipeline and its G0 part differ by {cp_gap}")
 
+    stages["first pipeline call (compile)"] = time.perf_counter() - t_start - sum(stages.values())
     maxiter = (3, 3) if quick else (40, 60)
     b1, phase1 = _phase(fns, b0, np.arange(n) < case.n1, maxiter[0])
     b2, phase2 = _phase(fns, b1, np.ones(n, dtype=bool), maxiter[1])
@@ -582,6 +584,7 @@ def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, ver
                   f"{p['objective_start']:.4g} -> {p['objective']:.4g} mm^2, holes "
                   f"{np.round(p['hole_constraints_mm'], 4).tolist()} mm, {p['message']}")
 
+    stages["SLSQP (compiling the loop's functions)"] = time.perf_counter() - t_start - sum(stages.values())
     final = param.brep(b2)
     nodes0 = np.asarray(param.surface_nodes(b0))
     nodes = np.asarray(param.surface_nodes(b2))
@@ -593,6 +596,7 @@ def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, ver
                 {"displacement": np.linalg.norm(nodes - nodes0, axis=1)})
     plot(out / "stator.png", case, fns, {"reference": b0, "phase 1 (6 DoF)": b1, "final (30 DoF)": b2},
          [phase1, phase2])
+    stages["outputs (STEP, check, grids, plot)"] = time.perf_counter() - t_start - sum(stages.values())
     hub_shroud = sorted({j.face_b for j in param.retrim.junctions})
     report = {
         "units": "mm",
@@ -622,6 +626,7 @@ def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, ver
                        "max_edge_tolerance_mm": check.max_edge_tolerance, "volume_mm3": check.volume},
         "quick": quick,
         "seconds": time.perf_counter() - t_start,
+        "seconds_by_stage": stages,
     }
     text = json.dumps(report, indent=1)
     with atomic_output(out / "report.json") as tmp:
