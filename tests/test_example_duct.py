@@ -121,6 +121,8 @@ def test_built_surface_is_the_reimported_step_by_occ(run):
     report = results.report["geometry"]["reference_step"]
     assert report["counts"] == report["re_read_counts"] == {
         "solids": 0, "shells": 1, "faces": 1, "edges": 3, "vertices": 2}
+    assert report["occ_valid"] and results.report["final"]["morphed_step"]["occ_valid"]
+    assert results.report["final"]["morphed_step"]["re_read_counts"] == report["counts"]
     built = results.case.brep.faces[0].surface
     _, occ = _occ_face(out / "reference.step")
     # OCC's reader makes the closed direction periodic (27 poles for the 28 clamped ones, which

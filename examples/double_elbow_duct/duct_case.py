@@ -118,7 +118,7 @@ from scipy.optimize import minimize
 
 import jaxmorph as jm
 from jaxmorph.design import Parameterization, volume, volume_breakpoints
-from jaxmorph.io import Mesh, atomic_output
+from jaxmorph.io import Mesh, atomic_output, check_step
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -346,7 +346,8 @@ def _duct_model(quick: bool, out: Path | None):
     if out is not None:
         path = jm.write_step(brep, out / "reference.step")
         info["reference_step"] = {"file": path.name, "counts": brep.counts,
-                                  "re_read_counts": jm.read_step(path).counts}
+                                  "re_read_counts": jm.read_step(path).counts,
+                                  "occ_valid": check_step(path).valid}
     stations = np.linspace(0.15, 0.85, 10)
     local = [(0, a, (k / 3.0 + (i % 2) / 6.0) % 1.0) for i, a in enumerate(stations) for k in range(3)]
     global_ = [(0, 0.3, 0.0), (0, 0.42, 0.5), (0, 0.58, 0.25), (0, 0.7, 0.75)]
@@ -724,7 +725,8 @@ def main(out_dir="double-elbow-duct", *, model: str = "duct", quick: bool = Fals
                   "continuity_morphed": {"max_g0_relative": float(cont_new.max_g0_relative),
                                          "max_g1_deg": float(cont_new.max_g1_degrees)},
                   "morphed_step": {"file": step_path.name, "counts": morphed.counts,
-                                   "re_read_counts": back.counts}},
+                                   "re_read_counts": back.counts,
+                                   "occ_valid": check_step(step_path).valid}},
         "seconds": time.perf_counter() - t_start,
     }
     text = json.dumps(report, indent=1)
