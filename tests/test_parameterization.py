@@ -201,7 +201,10 @@ def test_check_gradient_table(rae2822):
     g = np.random.default_rng(2).normal(size=p.surface_grid.nodes.shape)
     adj = check_gradient(p, model.b, dFdx=g, step=STEP)
     expected = np.einsum("nd,ndk->k", g, model.fd())
-    assert np.allclose(adj.fd, expected, rtol=1e-10, atol=1e-10 * np.abs(expected).max())
+    # the two differ by round-off only: each F(b +- h) = sum(g . x) is rounded at the scale of
+    # sum(|g| |x|) before the difference is divided by 2h
+    noise = 8 * np.finfo(float).eps * np.sum(np.abs(g) * np.abs(np.asarray(p.surface_nodes(model.b)))) / STEP
+    assert np.allclose(adj.fd, expected, rtol=0, atol=1e-10 * np.abs(expected).max() + noise)
     assert adj.max_relative_error <= 1e-6
 
 
