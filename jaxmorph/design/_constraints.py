@@ -41,7 +41,7 @@ from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from ..brep import BRep
-from ..nurbs import NurbsCurve, NurbsSurface
+from ..nurbs import NurbsCurve, NurbsSurface, basis_derivatives_numpy
 
 __all__ = [
     "Cylinder",
@@ -155,53 +155,8 @@ def _curves(curves, name: str, dim: int | None = None) -> tuple[NurbsCurve, ...]
 
 def _basis_ders_np(t: np.ndarray, knots, p: int, order: int) -> tuple[np.ndarray, np.ndarray]:
     """Span index ``(N,)`` and the derivatives ``(N, order + 1, p + 1)`` of the non-zero
-    basis functions there (The NURBS Book A2.3, vectorised; parameters clamped)."""
-    k = np.asarray(knots, dtype=np.float64)
-    n = k.size - p - 1
-    t = np.clip(np.asarray(t, dtype=np.float64).ravel(), k[p], k[n])
-    span = np.clip(np.searchsorted(k, t, side="right") - 1, p, n - 1)
-    m = t.size
-    ndu = np.zeros((m, p + 1, p + 1))
-    ndu[:, 0, 0] = 1.0
-    left, right = np.zeros((m, p + 1)), np.zeros((m, p + 1))
-    for j in range(1, p + 1):
-        left[:, j] = t - k[span + 1 - j]
-        right[:, j] = k[span + j] - t
-        saved = np.zeros(m)
-        for r in range(j):
-            ndu[:, j, r] = right[:, r + 1] + left[:, j - r]
-            temp = ndu[:, r, j - 1] / ndu[:, j, r]
-            ndu[:, r, j] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
-        ndu[:, j, j] = saved
-    ders = np.zeros((m, order + 1, p + 1))
-    ders[:, 0] = ndu[:, :, p]
-    top = min(order, p)
-    for r in range(p + 1):
-        a = np.zeros((2, m, p + 1))
-        a[0, :, 0] = 1.0
-        s1, s2 = 0, 1
-        for kk in range(1, top + 1):
-            d = np.zeros(m)
-            rk, pk = r - kk, p - kk
-            if r >= kk:
-                a[s2, :, 0] = a[s1, :, 0] / ndu[:, pk + 1, rk]
-                d = a[s2, :, 0] * ndu[:, rk, pk]
-            j1 = 1 if rk >= -1 else -rk
-            j2 = kk - 1 if r - 1 <= pk else p - r
-            for j in range(j1, j2 + 1):
-                a[s2, :, j] = (a[s1, :, j] - a[s1, :, j - 1]) / ndu[:, pk + 1, rk + j]
-                d = d + a[s2, :, j] * ndu[:, rk + j, pk]
-            if r <= pk:
-                a[s2, :, kk] = -a[s1, :, kk - 1] / ndu[:, pk + 1, r]
-                d = d + a[s2, :, kk] * ndu[:, r, pk]
-            ders[:, kk, r] = d
-            s1, s2 = s2, s1
-    factor = p
-    for kk in range(1, top + 1):
-        ders[:, kk] *= factor
-        factor *= p - kk
-    return span, ders
+    basis functions there (`jaxmorph.nurbs.basis_derivatives_numpy`; parameters clamped)."""
+    return basis_derivatives_numpy(t, knots, p, order)
 
 
 def _rational_np(h: np.ndarray, order: int) -> np.ndarray:
