@@ -84,45 +84,89 @@ def _squared_distances(x: Array, y: Array) -> Array:
     return r2
 
 
+_PHI = kernel_function("wendland_c0")
+
+
 @jax.custom_jvp
-def _solve(A: Array, B: Array) -> Array:
-    """``A^{-1} B`` whose derivative reuses the LU factors of A.
+def _kernel_sum(x: Array, c: Array, w: Array, sigma: Array) -> Array:
+    """``phi(|x_i - c_j|, sigma) @ w`` (Wendland C0), with a forward rule made of matrix products.
 
-    The tangent is ``A^{-1} (dB - dA X)``: a pair of triangular solves per
-    tangent with the factors computed once.  Measured on the U-bend's
-    faces (54 x 54 systems, 12 tangents, CPU time): the whole face repair's
-    ``jax.jacfwd`` 12 ms, against 19 ms through ``jnp.linalg.solve`` and
-    33 ms when ``lu_factor`` itself is differentiated; ``jax.vjp`` costs
-    the same as with ``jnp.linalg.solve``.
+    With $C_{ij} = 2 \\phi'(r^2_{ij})$ the tangent is
+    $\\sum_j C_{ij} w_j (x_i - c_j)\\cdot(dx_i - dc_j) + \\sum_j \\phi_{ij} dw_j
+    + \\sum_j \\partial_\\sigma \\phi_{ij} w_j d\\sigma$: the same (n, m) matrices for
+    every tangent, so ``jax.jacfwd`` runs it as a few dense products instead
+    of pushing each tangent through the kernel matrix.
     """
-    return jsl.lu_solve(jsl.lu_factor(A), B)
+    return _PHI(_squared_distances(x, c), sigma) @ w
 
 
-@_solve.defjvp
-def _solve_jvp(primals, tangents):
-    A, B = primals
-    dA, dB = tangents
-    lu = jsl.lu_factor(A)
-    X = jsl.lu_solve(lu, B)
-    return X, jsl.lu_solve(lu, dB - dA @ X)
+@_kernel_sum.defjvp
+def _kernel_sum_jvp(primals, tangents):
+    x, c, w, sigma = primals
+    dx, dc, dw, dsigma = tangents
+    r2 = _squared_distances(x, c)
+    K, dK = jax.jvp(lambda r: _PHI(r, sigma), (r2,), (jnp.ones_like(r2),))
+    _, dK_ds = jax.jvp(lambda s: _PHI(r2, s), (sigma,), (jnp.ones_like(sigma),))
+    C = 2.0 * dK
+    Cw = C @ w
+    out = K @ w
+    tangent = K @ dw + (dK_ds @ w) * dsigma
+    for a in range(3):
+        # sum_j C_ij w_j (x_ia - c_ja) dx_ia  and  - sum_j C_ij (x_ia - c_ja) w_j dc_ja
+        tangent = tangent + (Cw * x[:, a, None] - C @ (w * c[:, a, None])) * dx[:, a, None]
+        tangent = tangent + (C * (c[None, :, a] - x[:, a, None])) @ (w * dc[:, a, None])
+    return out, tangent
 
 
-def _repair_face(P, dP, dQ, r_idx, r_val, e_idx, e_val, pinv, g_idx, g_mask, n_idx, n_mask):
-    """One (padded) face: the repaired control points (nP, 3)."""
-    residual = _rows(r_idx, r_val, dP) - _rows(e_idx, e_val, dQ)
+@jax.custom_jvp
+def _spread_weights(XG: Array, sigma: Array, dG: Array, g_mask: Array) -> Array:
+    """``A^{-1} dG`` with $A_{ij} = \\phi(|X_i - X_j|, \\sigma)$ on the Gamma points (identity on padding).
+
+    The tangent $A^{-1}(d\\,dG - dA\\,W)$ reuses the LU factors of A, and
+    $dA\\,W$ is the forward rule of `_kernel_sum` (dense products for all
+    tangents at once).  Measured on the U-bend's faces (54 x 54 systems,
+    102 tangents, CPU time): the spreading's ``jax.jacfwd`` ~17 ms through
+    the kernel matrices' own derivatives, ~3 ms this way.
+    """
+    return jsl.lu_solve(jsl.lu_factor(_spread_matrix(XG, sigma, g_mask)), dG)
+
+
+def _spread_matrix(XG, sigma, g_mask):
+    both = g_mask[:, None] * g_mask[None, :]
+    A = jnp.where(both > 0, _PHI(_squared_distances(XG, XG), sigma), jnp.eye(XG.shape[0]))
+    return A + 1e-12 * jnp.eye(XG.shape[0])  # coincident control points stay solvable
+
+
+@_spread_weights.defjvp
+def _spread_weights_jvp(primals, tangents):
+    XG, sigma, dG, g_mask = primals
+    dXG, dsigma, ddG, _ = tangents
+    lu = jsl.lu_factor(_spread_matrix(XG, sigma, g_mask))
+    W = jsl.lu_solve(lu, dG)
+    # padding rows of A are constant; padding entries of W are exactly 0
+    _, dAW = jax.jvp(lambda x, s: _kernel_sum(x, x, W, s), (XG, sigma), (dXG, dsigma))
+    return W, jsl.lu_solve(lu, ddG - dAW * g_mask[:, None])
+
+
+def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):
+    """One (padded) face: the repaired control points (nP, 3).
+
+    The Gamma corrections are $\\delta P_\\Gamma = G\\,\\delta P + H\\,\\delta Q$ with
+    $G = -B^+ R$ and $H = B^+ E$ (restricted to the edge points the face
+    uses) assembled once; the selections of Gamma and of the spreading
+    targets are one-hot matrices.  Everything is a small dense product, so
+    a batch of tangents (``jax.jacfwd``) runs as matrix products rather
+    than as gathers and scatters per tangent.
+    """
+    dG = G @ dP + H @ dQ[q_idx]
     gm, nm = g_mask[:, None], n_mask[:, None]
-    dG = -(pinv @ residual) * gm
     s2 = jnp.max(jnp.sum(dG * dG, axis=-1))
     moved = s2 > 0
     sigma = jnp.where(moved, 4.0 * jnp.sqrt(jnp.where(moved, s2, 1.0)), 1.0)
-    phi = kernel_function("wendland_c0")
-    XG, XN = P[g_idx], P[n_idx]
-    both = g_mask[:, None] * g_mask[None, :]
-    A = jnp.where(both > 0, phi(_squared_distances(XG, XG), sigma), jnp.eye(XG.shape[0]))
-    A = A + 1e-12 * jnp.eye(XG.shape[0])  # coincident control points stay solvable
-    K = phi(_squared_distances(XN, XG), sigma) * n_mask[:, None] * g_mask[None, :]
-    dN = jnp.where(moved, K @ _solve(A, dG), 0.0) * nm
-    return P + jnp.zeros_like(P).at[g_idx].add(dG * gm).at[n_idx].add(dN)
+    XG, XN = S_g.T @ P, S_n.T @ P
+    # padding Gamma points have W = 0, so they add nothing to the sum
+    dN = jnp.where(moved, _kernel_sum(XN, XG, _spread_weights(XG, sigma, dG, g_mask), sigma), 0.0) * nm
+    return P + S_g @ (dG * gm) + S_n @ dN
 
 
 def _groups(problems, surfaces) -> list[list[int]]:
@@ -151,6 +195,11 @@ class _Bucket(eqx.Module):
     g_mask: Float[Array, "f g"]
     n_idx: Int[Array, "f o"]
     n_mask: Float[Array, "f o"]
+    G: Float[Array, "f g n"]
+    H: Float[Array, "f g q"]
+    q_idx: Int[Array, "f q"]
+    S_g: Float[Array, "f n g"]
+    S_n: Float[Array, "f n o"]
     faces: tuple[int, ...] = eqx.field(static=True)
 
     def __init__(self, faces, surfaces, problems, n_edge_points: int):
@@ -172,6 +221,30 @@ class _Bucket(eqx.Module):
         self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems]))
         self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems]))
         self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems]))
+        # the linear part as dense matrices: dG = G dP + H dQ[q_idx] (see _repair_face)
+        used = [np.unique(p.e_idx[p.e_val != 0]) for p in problems]
+        nQ = max(max(u.size for u in used), 1)
+        G, H, q_idx, S_g, S_n = [], [], [], [], []
+        for p, u in zip(problems, used):
+            t = p.r_idx.shape[0]
+            R = np.zeros((t, nP))
+            np.add.at(R, (np.repeat(np.arange(t), p.r_idx.shape[1]), p.r_idx.ravel()), p.r_val.ravel())
+            local = np.searchsorted(u, p.e_idx)
+            E = np.zeros((t, nQ))
+            keep = p.e_val != 0
+            np.add.at(E, (np.nonzero(keep)[0], local[keep]), p.e_val[keep])
+            G.append(_pad(-(p.pinv @ R), (nG, nP)))
+            H.append(_pad(p.pinv @ E, (nG, nQ)))
+            q_idx.append(_pad(u, (nQ,), n_edge_points))
+            sg = np.zeros((nP, nG))
+            sg[p.gamma, np.arange(p.gamma.size)] = 1.0
+            sn = np.zeros((nP, nO))
+            sn[p.others, np.arange(p.others.size)] = 1.0
+            S_g.append(sg)
+            S_n.append(sn)
+        self.G, self.H = jnp.asarray(np.stack(G)), jnp.asarray(np.stack(H))
+        self.q_idx = jnp.asarray(np.stack(q_idx))
+        self.S_g, self.S_n = jnp.asarray(np.stack(S_g)), jnp.asarray(np.stack(S_n))
         self.faces = tuple(faces)
 
 
@@ -383,12 +456,11 @@ class G0Repair(eqx.Module):
         if not self.faces:
             return brep
         dQ = self._edge_points(brep) - self.Q_ref
-        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 9)
+        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 7)
         surfaces = list(f.surface for f in brep.faces)
         for bk in self.buckets:
             P = self._arrays(brep, bk)
-            new = repair(P, P - bk.P_ref, dQ, bk.r_idx, bk.r_val, bk.e_idx, bk.e_val, bk.pinv,
-                         bk.g_idx, bk.g_mask, bk.n_idx, bk.n_mask)
+            new = repair(P, P - bk.P_ref, dQ, bk.G, bk.H, bk.q_idx, bk.S_g, bk.S_n, bk.g_mask, bk.n_mask)
             for k, f in enumerate(bk.faces):
                 s = brep.faces[f].surface
                 nu, nv = s.control_points.shape[:2]
