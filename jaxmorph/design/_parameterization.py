@@ -58,6 +58,9 @@ __all__ = ["Parameterization", "OUTPUTS"]
 #: The named outputs of a `Parameterization` (a callable of the morphed model is also accepted).
 OUTPUTS = ("control_points", "surface_nodes", "volume_nodes")
 
+#: Most entries of the per-face dense blocks of the grid operator that ``jacobian`` holds.
+_DENSE_GRID_BLOCKS = 2 ** 24
+
 _REPAIRS = {None: (), "none": (), "g0": ("g0",), "g1": ("g0", "g1"), "g0+g1": ("g0", "g1")}
 
 
@@ -340,6 +343,8 @@ class Parameterization:
 
         if kind == "value":
             fn = eqx.filter_jit(value)
+        elif kind == "jacobian" and output == "surface_nodes" and self._grid_is_linear():
+            fn = self._linear_grid_jacobian()
         elif kind == "jacobian":
             fn = eqx.filter_jit(lambda stages, b: jax.jacfwd(lambda x: value(stages, x))(b))
         elif kind == "jvp":
@@ -353,6 +358,68 @@ class Parameterization:
             raise AssertionError(kind)
         self._compiled[key] = fn
         return fn
+
+    def _grid_is_linear(self) -> bool:
+        """Whether the nodes are a fixed linear map of the control points (`_linear_grid_jacobian`)."""
+        grid = self.surface_grid
+        if self.is_curves or not isinstance(grid, ProjectedGrid) or self._adapt:
+            return False
+        return sum(r.size * c for r, c in self._grid_blocks()[1]) <= _DENSE_GRID_BLOCKS
+
+    def _grid_blocks(self):
+        """`ProjectedGrid.linear_operator` cut into one dense block per face: ``(offsets, [(rows, n_cp)])``.
+
+        Block ``f`` holds the columns of face f's control points and only the
+        rows (nodes) that depend on them: the face's own nodes and the
+        joint / spread nodes near its edges.
+        """
+        key = ("grid blocks", None)
+        if key not in self._compiled:
+            L = self.surface_grid.linear_operator().tocsc()
+            sizes = [f.surface.control_points.shape[0] * f.surface.control_points.shape[1]
+                     for f in self.reference.faces]
+            offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+            blocks = []
+            for f in range(len(sizes)):
+                part = L[:, offsets[f]:offsets[f + 1]].tocsr()
+                rows = np.flatnonzero(np.diff(part.indptr))
+                blocks.append((rows, sizes[f], part[rows].toarray() if rows.size else None))
+            self._compiled[key] = (offsets, blocks)
+        offsets, blocks = self._compiled[key]
+        return offsets, [(r, c) for r, c, _ in blocks]
+
+    def _linear_grid_jacobian(self):
+        r"""``jacobian(b, "surface_nodes")`` as $L\,\partial P / \partial b$.
+
+        Without adaptation (no re-trimmed face) the grid update is a fixed
+        linear map of the morphed control points, $x = L P$
+        (`ProjectedGrid.linear_operator`: basis rows at the stored
+        parameters, joint means, Wendland spread; the morph and the repairs
+        keep the reference's weights).  So the chain rule is exact with $L$
+        assembled once: ``jax.jacfwd`` runs through the morph and the
+        repairs only (to the control points, (M, 3, n_dof)), and one dense
+        product per face (the face's columns of $L$, on the rows they reach)
+        maps all the tangents to the nodes.  Measured on the U-bend (3,166
+        nodes, 432 control points, 102 DoF, process CPU time): the grid
+        stage under ``jax.jacfwd`` ~170 ms; the whole of $L$ as one dense
+        product ~13 ms.  Used while the blocks hold at most 2^24 entries;
+        larger grids take the general ``jax.jacfwd`` path.
+        """
+        offsets, blocks = self._compiled[("grid blocks", None)]
+        used = [(f, jnp.asarray(r), jnp.asarray(m)) for f, (r, _, m) in enumerate(blocks) if r.size]
+        n = self.surface_grid.n_nodes
+
+        def jac(stages, b, used):
+            J = jax.jacfwd(lambda x: self._control_points(self._model(stages, x)))(b)  # (M, 3, K)
+            m, d, k = J.shape
+            Y = J.reshape(m, d * k)
+            out = jnp.zeros((n, d * k), J.dtype)
+            for f, rows, block in used:
+                out = out.at[rows].add(block @ Y[offsets[f]:offsets[f + 1]])
+            return out.reshape(n, d, k)
+
+        compiled = eqx.filter_jit(jac)
+        return lambda stages, b: compiled(stages, b, used)
 
     # -- public pure functions of b ----------------------------------------------------
 

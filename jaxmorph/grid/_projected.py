@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from ..brep import BRep
@@ -87,6 +88,7 @@ class ProjectedGrid:
         self._face_plans: dict[int, object] = {}
         self._jit = None
         self._jit_parameters = None
+        self._linear = None
 
     # -- description ----------------------------------------------------------
 
@@ -289,6 +291,56 @@ class ProjectedGrid:
         jp = jnp.asarray(plan["joint_pair"])
         delta = x[node[jp]] - x_pair[jp]
         return x + plan["spread"].apply(delta, n)
+
+    def linear_operator(self) -> sparse.csr_matrix:
+        r"""The update at fixed parameters as a sparse matrix $L$: ``nodes = L @ P`` (numpy, cached).
+
+        ``P`` stacks every face's control points, faces in order, each face's
+        net flattened row by row (``control_points.reshape(-1, 3)``); the
+        same matrix acts on every coordinate.  It composes the three linear
+        stages of `update` when no face is adapted: the (rational) basis
+        rows at the stored parameters (with the reference's weights), the
+        mean over the faces of a joint node, and the Wendland-C0 spread of
+        the joint differences.  So it holds for morphed models that keep the
+        reference's weights and trimming (``adapt=()``), and then
+        ``d nodes = L @ dP`` for any tangent ``dP``: the Jacobian of the
+        nodes with respect to the control points, exactly.
+        """
+        if self._linear is not None:
+            return self._linear
+        plan = self._setup()
+        faces = self.brep.faces
+        offsets = np.concatenate([[0], np.cumsum([f.surface.control_points.shape[0]
+                                                  * f.surface.control_points.shape[1] for f in faces])])
+        rows, cols, vals = [], [], []
+        for f, block in enumerate(plan["blocks"]):
+            if block is None:
+                continue
+            a, b, idx, values = block
+            weights = faces[f].surface.weights
+            v = np.asarray(values, dtype=np.float64)
+            if weights is not None:
+                v = v * np.asarray(weights, dtype=np.float64).reshape(-1)[idx]
+                v = v / v.sum(axis=1, keepdims=True)
+            rows.append(np.repeat(np.arange(a, b), idx.shape[1]))
+            cols.append((offsets[f] + idx).ravel())
+            vals.append(v.ravel())
+        n_pairs, n = self.pair_node.size, self.n_nodes
+        basis = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                  shape=(n_pairs, int(offsets[-1])))
+        mean = sparse.csr_matrix((1.0 / plan["count"][self.pair_node], (self.pair_node, np.arange(n_pairs))),
+                                 shape=(n, n_pairs))
+        out = mean @ basis
+        jp = plan["joint_pair"]
+        spread = plan["spread"]
+        if jp.size and spread.rows.size:
+            delta = out[self.pair_node[jp]] - basis[jp]
+            spread = sparse.csr_matrix((spread.vals, (spread.rows, spread.cols)), shape=(n, jp.size))
+            out = out + spread @ delta
+        out = sparse.csr_matrix(out)
+        out.sum_duplicates()
+        self._linear = out
+        return out
 
     # -- cache ----------------------------------------------------------------------
 
