@@ -19,18 +19,33 @@ Timed in the same run, steady state (after compilation), median of repeats:
   (2 evaluations per DoF, measured as that many timed evaluations) --
   target <= 0.1x for 102 DoFs.
 
-    python benchmarks/bench_sensitivity.py [--size 0.1] [--repeats 5]
+    python benchmarks/bench_sensitivity.py [--size 0.1] [--repeats 5] [--cpu-time] [--one-core]
+
+On a machine shared with other jobs, process CPU time (``--cpu-time``) is
+steadier than the wall clock, but XLA splits the larger operations of the
+batched tangents (the jacobian) over its thread pool, and while the other
+core is busy the waiting threads are counted too: the same compiled
+jacobian measured 17-45 ms or 110-140 ms in one process, from one call to
+the next, while one evaluation stayed at 2-4 ms.  ``--one-core`` pins the
+process to one CPU (before JAX starts), so both sides are timed doing the
+same work on one core.
 """
 
 from __future__ import annotations
 
-import argparse
-import statistics
+import os
 import sys
-import time
-from pathlib import Path
 
-import numpy as np
+if __name__ == "__main__" and "--one-core" in sys.argv[1:]:
+    # before JAX starts its thread pool: XLA sizes it from the CPUs this process may use
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -108,11 +123,14 @@ def main(argv=None) -> None:
     parser.add_argument("--cpu-time", action="store_true",
                         help="time with the process's CPU time instead of the wall clock (steadier on a "
                              "machine shared with other jobs)")
+    parser.add_argument("--one-core", action="store_true",
+                        help="run on one CPU only (set when the script starts; see the module docstring)")
     args = parser.parse_args(argv)
     global CLOCK
     if args.cpu_time:
         CLOCK = time.process_time
-    print(f"clock: {'process CPU time' if args.cpu_time else 'wall'}")
+    print(f"clock: {'process CPU time' if args.cpu_time else 'wall'}, "
+          f"CPUs: {len(os.sched_getaffinity(0))}")
 
     step_file = ROOT / "tests" / "data" / "ubend2.stp"
     brep = jm.read_step(step_file)
