@@ -22,13 +22,16 @@ Timed in the same run, steady state (after compilation), median of repeats:
     python benchmarks/bench_sensitivity.py [--size 0.1] [--repeats 5] [--cpu-time] [--one-core]
 
 On a machine shared with other jobs, process CPU time (``--cpu-time``) is
-steadier than the wall clock, but XLA splits the larger operations of the
-batched tangents (the jacobian) over its thread pool, and while the other
-core is busy the waiting threads are counted too: the same compiled
-jacobian measured 17-45 ms or 110-140 ms in one process, from one call to
-the next, while one evaluation stayed at 2-4 ms.  ``--one-core`` pins the
-process to one CPU (before JAX starts), so both sides are timed doing the
-same work on one core.
+steadier than the wall clock, but it also counts threads that busy-wait.
+jaxlib's LAPACK kernels (the LU solves of the RBF fits and of the G0
+spreading) call scipy's OpenBLAS, whose pool threads spin while they wait:
+with the 102 (or 306) right-hand sides of the jacobian's tangents they go
+parallel, and while the other core was busy the same compiled jacobian
+measured 110-140 ms instead of 19 ms (an evaluation, with 3 right-hand
+sides, stayed at 2-4 ms).  So the script runs OpenBLAS on one thread unless
+``OPENBLAS_NUM_THREADS`` is set; XLA's own threads are left alone.
+``--one-core`` pins the whole process to one CPU instead (set before JAX
+starts).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from __future__ import annotations
 import os
 import sys
 
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy / scipy load OpenBLAS
 if __name__ == "__main__" and "--one-core" in sys.argv[1:]:
     # before JAX starts its thread pool: XLA sizes it from the CPUs this process may use
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -130,7 +135,8 @@ def main(argv=None) -> None:
     if args.cpu_time:
         CLOCK = time.process_time
     print(f"clock: {'process CPU time' if args.cpu_time else 'wall'}, "
-          f"CPUs: {len(os.sched_getaffinity(0))}")
+          f"CPUs: {len(os.sched_getaffinity(0))}, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
     step_file = ROOT / "tests" / "data" / "ubend2.stp"
     brep = jm.read_step(step_file)
