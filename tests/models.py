@@ -113,6 +113,16 @@ def wing_body() -> cq.Solid:
     return solids[0]
 
 
+def wing_on_wall() -> cq.Solid:
+    """The lofted wing (root at y = 0) through a rectangular wall block (y in [-0.3, 0.1]): a
+    wind-tunnel half model.  The wall's face y = 0.1 gets an inner loop where the wing leaves it."""
+    wall = cq.Workplane().box(3.0, 0.4, 1.6).translate((0.5, -0.1, 0.0)).val()
+    solids = wall.fuse(lofted_wing()).clean().Solids()
+    if len(solids) != 1 or not solids[0].isValid():
+        raise RuntimeError("wing_on_wall: the union is not one valid solid")
+    return solids[0]
+
+
 def filleted_box(length: float = 2.0, width: float = 1.0, height: float = 0.5,
                  radius: float = 0.2) -> cq.Solid:
     """A box whose four vertical edges are filleted (10 faces, 8 G1 edges)."""

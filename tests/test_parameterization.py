@@ -1,6 +1,6 @@
 """`Parameterization`: the whole pipeline b -> shape -> grids, and its derivatives.
 
-Three models, each through a different part of the pipeline:
+Four models, each through a different part of the pipeline:
 
 * ``rae2822``: the RAE 2822 airfoil as two NURBS curves (fit of
   tests/data/rae2822.dat, 10 control points per side), inverse-multiquadric
@@ -11,7 +11,11 @@ Three models, each through a different part of the pipeline:
   opens: G0 repair, a gmsh surface grid;
 * ``wing_body``: a wing fused to a fixed body of revolution: G0 repair
   (which leaves the junction to re-trimming), re-trimming of the junction,
-  a gmsh surface grid whose body nodes follow the new trimming.
+  a gmsh surface grid whose body nodes follow the new trimming;
+* ``wing_wall``: the same wing through a fixed planar wall block (a
+  wind-tunnel half model): G0 repair, re-trimming against the plane, a gmsh
+  surface grid of wing and wall.  With ``wing_body`` the second model that
+  runs every stage.
 
 References: central finite differences of the outputs (computed here, not
 by `check_gradient`), the explicit products J^T g and J db, and the
@@ -99,7 +103,30 @@ def _wing_body():
     return Model("wing_body", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
 
 
-_BUILDERS = {"rae2822": _rae2822, "wing": _wing, "wing_body": _wing_body}
+def _wing_wall():
+    import models
+
+    from jaxmorph.io import brep_from_occ
+
+    path = grid_cases._tmp() / "wing_wall.step"
+    if not path.exists():
+        jm.write_step(brep_from_occ(models.wing_on_wall().wrapped, unit="mm", name="wing_wall"), path)
+    brep = jm.read_step(path)
+    mesh = grid_cases.gmsh_surface_mesh(path, 0.15)
+    wing = [i for i, f in enumerate(brep.faces)  # the faces reaching out of the wall (y > 0.1)
+            if np.asarray(f.surface.control_points).reshape(-1, 3)[:, 1].max() > 0.5]
+    wall = [i for i in range(len(brep.faces)) if i not in wing]
+    assert len(wing) == 3 and len(wall) == 6  # skin, trailing-edge strip, tip cap; the block
+    # Wendland handles around the root (support 1.8): the junction with the wall moves
+    handles = [[0.0, 0.45, 0.0], [1.0, 0.45, 0.0], [0.5, 0.1, 0.0], [0.25, 1.0, 0.03], [0.95, 1.0, 0.03]]
+    step = jm.MorphStep(handles, "wendland_c2", 1.8)
+    dofs = [jm.Dof(0, k, "z", 0.02) for k in range(5)] + [jm.Dof(0, 3, "x", 0.02)]
+    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=wall, repair="g0",
+                             surface_grid=mesh.nodes)
+    return Model("wing_wall", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
+
+
+_BUILDERS = {"rae2822": _rae2822, "wing": _wing, "wing_body": _wing_body, "wing_wall": _wing_wall}
 _MODELS: dict[str, Model] = {}
 
 
@@ -174,10 +201,12 @@ def test_zero_design_gives_the_reference(model):
     grid = p.surface_grid
     on_reference = np.asarray(grid.update(p.reference) if p.is_curves
                               else grid.update(p.reference, adapt=()))
-    # re-trimming recomputes the junction even at b = 0: the body's p-curves come back within the
-    # accuracy of their fit (Retrim's tolerance, 1e-9 of the diagonal between its sample points),
-    # and its grid nodes with them (measured: 1.2e-9)
-    tol = 1e-8 if p.retrim is not None else 1e-12
+    # re-trimming recomputes the junction even at b = 0: the fixed face's p-curves come back within
+    # the accuracy of their fit (Retrim's tolerance, 1e-9 of the diagonal between its sample points),
+    # and its grid nodes, moved in (u, v) by the thin-plate-spline adaptation, with them (measured:
+    # wing_body 1.2e-9; wing_wall 2.4e-8, nodes on the wall plane just ahead of the leading edge,
+    # where the junction turns sharply: they stay on the plane to 1e-17 and move along it)
+    tol = 5e-8 if p.retrim is not None else 1e-12
     assert np.abs(x0 - on_reference).max() <= tol * float(np.linalg.norm(np.ptp(grid.nodes, axis=0)))
     if p.is_curves:
         ref_cp = np.concatenate([np.asarray(c.control_points) for c in p.reference])
