@@ -1,6 +1,6 @@
 """`Parameterization`: the whole pipeline b -> shape -> grids, and its derivatives.
 
-Four models, each through a different part of the pipeline:
+Five models, each through a different part of the pipeline:
 
 * ``rae2822``: the RAE 2822 airfoil as two NURBS curves (fit of
   tests/data/rae2822.dat, 10 control points per side), inverse-multiquadric
@@ -14,8 +14,13 @@ Four models, each through a different part of the pipeline:
   a gmsh surface grid whose body nodes follow the new trimming;
 * ``wing_wall``: the same wing through a fixed planar wall block (a
   wind-tunnel half model): G0 repair, re-trimming against the plane, a gmsh
-  surface grid of wing and wall.  With ``wing_body`` the second model that
-  runs every stage.
+  surface grid of wing and wall;
+* ``stator``: a compressor-stator blade between a hub and a shroud of
+  revolution (examples/compressor_stator/make_stator.py), both fixed and
+  re-trimmed (four junction edges): G0 repair, a gmsh grid of the whole model.
+
+``wing_body``, ``wing_wall`` and ``stator`` run every stage (morph, G0 repair,
+re-trimming, surface-grid update with adaptation).
 
 References: central finite differences of the outputs (computed here, not
 by `check_gradient`), the explicit products J^T g and J db, and the
@@ -126,7 +131,35 @@ def _wing_wall():
     return Model("wing_wall", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
 
 
-_BUILDERS = {"rae2822": _rae2822, "wing": _wing, "wing_body": _wing_body, "wing_wall": _wing_wall}
+def _stator():
+    import importlib.util
+
+    from jaxmorph.io import brep_from_occ
+
+    path = grid_cases._tmp() / "stator.step"
+    if not path.exists():
+        source = Path(__file__).parents[1] / "examples" / "compressor_stator" / "make_stator.py"
+        spec = importlib.util.spec_from_file_location("make_stator", source)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        jm.write_step(brep_from_occ(module.stator().wrapped, unit="mm", name="stator"), path)
+    brep = jm.read_step(path)
+    mesh = grid_cases.gmsh_surface_mesh(path, 0.12)
+    blade = [i for i, f in enumerate(brep.faces)  # hub and shroud rings are wider than the blade
+             if np.abs(np.asarray(f.surface.control_points).reshape(-1, 3)[:, 1]).max() < 0.2]
+    rings = [i for i in range(len(brep.faces)) if i not in blade]
+    assert len(blade) == 2  # skin and trailing-edge strip
+    # inverse-multiquadric handles at the leading and trailing edges of three radial stations
+    handles = [[0.0, 0.0, z] for z in (0.5, 0.7, 0.9)] + [[0.26, 0.07, z] for z in (0.5, 0.7, 0.9)]
+    step = jm.MorphStep(handles, "inverse_multiquadric", 0.5)
+    dofs = [jm.Dof(0, k, "y", 0.005) for k in range(6)]
+    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=rings, repair="g0",
+                             surface_grid=mesh.nodes)
+    return Model("stator", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
+
+
+_BUILDERS = {"rae2822": _rae2822, "wing": _wing, "wing_body": _wing_body, "wing_wall": _wing_wall,
+             "stator": _stator}
 _MODELS: dict[str, Model] = {}
 
 
