@@ -141,8 +141,9 @@ def edge_test_parameters(brep: BRep, edge: int, per_span: int = 4, n_arc: int = 
     return np.unique(np.asarray(params, dtype=np.float64))
 
 
-def _oriented_normal(face, uv):
-    d = surface_derivatives_numpy(face.surface, uv[:, 0], uv[:, 1], 1)
+def _oriented_normal(face, d):
+    """Unit normals from first derivatives ``d`` (`surface_derivatives_numpy`, order 1), and
+    where they are defined."""
     n = np.cross(d[:, 1, 0], d[:, 0, 1])
     if face.reversed:
         n = -n
@@ -169,9 +170,9 @@ def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24) -> ContinuityRepo
         for ref in e.coedges:
             face = brep.faces[ref.face]
             uv = curve_derivatives_numpy(brep.coedge(ref).pcurve, t)[:, 0]
-            s = surface_derivatives_numpy(face.surface, uv[:, 0], uv[:, 1], 0)[:, 0, 0]
-            gaps.append(np.linalg.norm(s - x, axis=-1).max())
-            n, ok = _oriented_normal(face, uv)
+            d = surface_derivatives_numpy(face.surface, uv[:, 0], uv[:, 1], 1)  # S, S_u, S_v at once
+            gaps.append(np.linalg.norm(d[:, 0, 0] - x, axis=-1).max())
+            n, ok = _oriented_normal(face, d)
             normals.append(n)
             valid.append(ok)
         angle = np.nan
