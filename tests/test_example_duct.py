@@ -14,7 +14,6 @@ References that do not go through the example's code path:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import sys
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from example_loader import load_example
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -33,10 +33,7 @@ OUTPUTS = ["convergence.png", "grid_morphed.vtu", "grid_reference.vtu", "morphed
 
 
 def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, FOLDER / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_example(FOLDER / f"{name}.py")
 
 
 @pytest.fixture(scope="module")

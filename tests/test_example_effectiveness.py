@@ -13,12 +13,12 @@ References that do not go through the example's code path:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from example_loader import load_example
 from scipy.interpolate import BSpline, RBFInterpolator
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples/rae2822_effectiveness/rae2822_effectiveness.py"
@@ -27,9 +27,7 @@ NAMES = ["NURBS-12", "NURBS-14", "NURBS-16", "RBF-4", "RBF-6", "RBF-8"]
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location("rae2822_effectiveness", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example(EXAMPLE)
     out = tmp_path_factory.mktemp("rae2822-effectiveness")
     results = module.main(["--out", str(out), "--no-sweep"])
     return module, results, out

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from example_loader import load_example
 from scipy.interpolate import BSpline, RBFInterpolator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,9 +36,7 @@ MESH = ROOT / "tests/data/mesh_RAE2822_turb.su2"
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location("rae2822_case", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example(EXAMPLE)
     out = tmp_path_factory.mktemp("rae2822-case")
     parts = ["fit", "two_step", "mesh"]
     if importlib.util.find_spec("neuralfoil") is not None:

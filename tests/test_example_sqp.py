@@ -11,22 +11,20 @@ References that do not go through the example's code path:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from example_loader import load_example
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples/sqp_airfoil/sqp_airfoil.py"
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location("sqp_airfoil", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example(EXAMPLE)
     out = tmp_path_factory.mktemp("sqp-airfoil")
     return module, module.main(out, verbose=False), out
 

@@ -18,12 +18,12 @@ References that do not go through the example's code path:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from example_loader import load_example
 from OCP.Bnd import Bnd_Box
 from OCP.BRep import BRep_Tool
 from OCP.BRepAdaptor import BRepAdaptor_Curve
@@ -49,9 +49,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples/compressor_stator/stat
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location("stator_case", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_example(EXAMPLE)
     out = tmp_path_factory.mktemp("stator")
     report, case, fns, b = module.main(out, quick=True, verbose=False)
     return module, report, case, fns, b, out

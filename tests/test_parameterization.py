@@ -99,13 +99,19 @@ def _wing_body():
     wing = [i for i, f in enumerate(brep.faces)
             if np.asarray(f.surface.control_points).reshape(-1, 3)[:, 1].min() > -1e-9]
     body = [i for i in range(len(brep.faces)) if i not in wing]
-    # Wendland handles around the root (support 1.8): the junction moves, the tip stays
-    handles = [[0.0, 0.35, 0.0], [1.0, 0.35, 0.0], [0.5, 0.0, 0.0], [0.25, 1.0, 0.03], [0.95, 1.0, 0.03]]
+    return _root_morph("wing_body", brep, body, mesh.nodes, root_y=0.35)
+
+
+def _root_morph(name, brep, fixed, nodes, root_y):
+    """Wendland handles around the wing root (support 1.8): the junction with the fixed faces
+    moves, the tip stays; G0 repair, re-trimming against ``fixed``, the grid ``nodes``."""
+    handles = [[0.0, root_y, 0.0], [1.0, root_y, 0.0], [0.5, root_y - 0.35, 0.0], [0.25, 1.0, 0.03],
+               [0.95, 1.0, 0.03]]
     step = jm.MorphStep(handles, "wendland_c2", 1.8)
     dofs = [jm.Dof(0, k, "z", 0.02) for k in range(5)] + [jm.Dof(0, 3, "x", 0.02)]
-    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=body, repair="g0",
-                             surface_grid=mesh.nodes)
-    return Model("wing_body", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
+    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=fixed, repair="g0",
+                             surface_grid=nodes)
+    return Model(name, param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
 
 
 def _wing_wall():
@@ -122,26 +128,17 @@ def _wing_wall():
             if np.asarray(f.surface.control_points).reshape(-1, 3)[:, 1].max() > 0.5]
     wall = [i for i in range(len(brep.faces)) if i not in wing]
     assert len(wing) == 3 and len(wall) == 6  # skin, trailing-edge strip, tip cap; the block
-    # Wendland handles around the root (support 1.8): the junction with the wall moves
-    handles = [[0.0, 0.45, 0.0], [1.0, 0.45, 0.0], [0.5, 0.1, 0.0], [0.25, 1.0, 0.03], [0.95, 1.0, 0.03]]
-    step = jm.MorphStep(handles, "wendland_c2", 1.8)
-    dofs = [jm.Dof(0, k, "z", 0.02) for k in range(5)] + [jm.Dof(0, 3, "x", 0.02)]
-    param = Parameterization(brep, jm.DesignSpace([step], dofs), retrim=wall, repair="g0",
-                             surface_grid=mesh.nodes)
-    return Model("wing_wall", param, [0.3, -0.2, 0.5, 0.1, -0.4, 0.2])
+    return _root_morph("wing_wall", brep, wall, mesh.nodes, root_y=0.45)  # the wall face is y = 0.1
 
 
 def _stator():
-    import importlib.util
+    from example_loader import load_example
 
     from jaxmorph.io import brep_from_occ
 
     path = grid_cases._tmp() / "stator.step"
     if not path.exists():
-        source = Path(__file__).parents[1] / "examples" / "compressor_stator" / "make_stator.py"
-        spec = importlib.util.spec_from_file_location("make_stator", source)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        module = load_example("compressor_stator/make_stator.py")
         jm.write_step(brep_from_occ(module.stator().wrapped, unit="mm", name="stator"), path)
     brep = jm.read_step(path)
     mesh = grid_cases.gmsh_surface_mesh(path, 0.12)

@@ -9,7 +9,6 @@ example scripts.
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import equinox as eqx
@@ -17,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from example_loader import load_example
 from occ_reference import occ_curve_d0, occ_surface_d0, occ_surface_d1
 from OCP.BRep import BRep_Tool
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Section
@@ -35,10 +35,7 @@ SEEDS = (0, 1, 2)
 
 
 def _example(relative: str):
-    spec = importlib.util.spec_from_file_location(Path(relative).stem, EXAMPLES / relative)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_example(relative)
 
 
 def _occ_g0(brep, edges=None, n: int = 401) -> dict[int, float]:
