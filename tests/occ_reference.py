@@ -23,6 +23,7 @@ from OCP.Geom2d import Geom2d_BSplineCurve, Geom2d_Curve
 from OCP.gp import gp_Pnt, gp_Pnt2d, gp_Vec, gp_Vec2d
 
 __all__ = [
+    "occ_edge_deviations",
     "occ_curve_d0",
     "occ_curve_d1",
     "occ_curve_d2",
@@ -213,3 +214,48 @@ def occ_insert_knot_surface(
     knots_u = tuple(float(k) for k in s.UKnotSequence())
     knots_v = tuple(float(k) for k in s.VKnotSequence())
     return poles.reshape(nu, nv, 3), weights.reshape(nu, nv), knots_u, knots_v
+
+
+def occ_edge_deviations(path, n: int = 230) -> list[tuple[float, float]]:
+    """Per (edge, face) use in the STEP file ``path``, as OCC reads it: ``(deviation, tolerance)``.
+
+    ``deviation`` is the largest distance between the edge's 3-D curve and its p-curve on the
+    face at ``n`` equally spaced parameters (the measure of ``BRepCheck`` and
+    ``ShapeAnalysis_Edge.CheckSameParameter``, which uses 23 points and does not return the
+    value through the Python bindings); ``tolerance`` is the edge's tolerance after import.  In
+    the file's units (mm for jaxmorph's STEP files).
+    """
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Curve2d, BRepAdaptor_Surface
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPControl import STEPControl_Reader
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    reader = STEPControl_Reader()
+    if reader.ReadFile(str(path)) != IFSelect_ReturnStatus.IFSelect_RetDone:
+        raise OSError(f"{path}: OCC cannot read it")
+    reader.TransferRoots()
+    shape = reader.OneShape()
+    out = []
+    faces = TopExp_Explorer(shape, TopAbs_FACE)
+    p2, p3, q3 = gp_Pnt2d(), gp_Pnt(), gp_Pnt()
+    while faces.More():
+        face = TopoDS.Face_s(faces.Current())
+        surface = BRepAdaptor_Surface(face)
+        edges = TopExp_Explorer(face, TopAbs_EDGE)
+        while edges.More():
+            edge = TopoDS.Edge_s(edges.Current())
+            if not BRep_Tool.Degenerated_s(edge):
+                c3, c2 = BRepAdaptor_Curve(edge), BRepAdaptor_Curve2d(edge, face)
+                worst = 0.0
+                for t in np.linspace(c3.FirstParameter(), c3.LastParameter(), n):
+                    c3.D0(float(t), p3)
+                    c2.D0(float(t), p2)
+                    surface.D0(p2.X(), p2.Y(), q3)
+                    worst = max(worst, p3.Distance(q3))
+                out.append((worst, BRep_Tool.Tolerance_s(edge)))
+            edges.Next()
+        faces.Next()
+    return out

@@ -1,6 +1,12 @@
-"""G0 repair: gaps closed where a face can follow its edges, zero morph, derivatives, export."""
+"""G0 repair: gaps closed where a face can follow its edges, zero morph, derivatives, export.
+
+Models of issue 5: the lofted wing (blunt trailing-edge strip, planar root face and tip cap), the
+filleted box, the real U-bend ``ubend2.stp`` and the wing fused to a body of revolution.
+"""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -8,10 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from models import filleted_box, lofted_wing, wing_body
-from occ_reference import occ_curve_d0, occ_surface_d0
+from occ_reference import occ_curve_d0, occ_edge_deviations, occ_surface_d0
 
 import jaxmorph as jm
 from jaxmorph.io import brep_from_occ, check_step, curve_to_occ, surface_to_occ
+from jaxmorph.nurbs import curve_derivatives_numpy
+
+DATA = Path(__file__).parent / "data"
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +200,89 @@ def test_whole_wing_of_a_wing_body(wing_body_repair, seed):
     for f in body:
         assert np.array_equal(np.asarray(repaired.faces[f].surface.control_points),
                               np.asarray(brep.faces[f].surface.control_points))
+
+
+def _export_checks(brep, path, diag):
+    """OCC on the written STEP: valid, closed, and every edge within ``1e-7 diag`` of its
+    p-curves (10x the 23 points of ``CheckSameParameter``) with its tolerance no larger."""
+    jm.write_step(brep, path)
+    check = check_step(path)
+    deviations = occ_edge_deviations(path)
+    worst = max(d for d, _ in deviations)
+    print(f"  exported: valid {check.valid}, free edges {check.free_edges}, largest OCC edge "
+          f"deviation {worst / diag:.1e} and tolerance {check.max_edge_tolerance / diag:.1e} of the "
+          f"diagonal")
+    assert check.valid
+    assert worst <= 1e-7 * diag
+    assert check.max_edge_tolerance <= 1e-7 * diag
+    return check
+
+
+def test_planar_caps_and_strip_follow_a_morphed_skin(tmp_path):
+    """Every face of the lofted wing deformable; the morph moves only the skin and the strip, so
+    the planar root face and tip cap (trimmed by the section curves, refined by the policy) must
+    follow gaps of several 1e-3 of the diagonal."""
+    brep = brep_from_occ(lofted_wing().wrapped, name="lofted wing")
+    repair = jm.G0Repair(brep, gamma="weighted")
+    assert repair.faces == (0, 1, 2, 3) and repair.gamma == "weighted"
+    caps = {r.face: r for r in repair.report if r.face in (2, 3)}
+    assert all(r.refined and r.geometry_change <= 1e-13 for r in caps.values())
+    ref = repair.reference
+    diag = float(ref.diagonal())
+    lo, hi = (np.asarray(a) for a in ref.bounding_box())
+    rng = np.random.default_rng(0)
+    handles = lo + (hi - lo) * rng.uniform(size=(6, 3))
+    morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 0.6 * diag)])
+    d = rng.uniform(-1.0, 1.0, size=handles.shape) * 0.005 * diag
+    moved = jm.morph_brep(ref, morph, [jnp.asarray(d)], deformable=[0, 1])
+    before = _side_gaps(moved)
+    repaired = _call(repair, moved)
+    after, dense = _side_gaps(repaired), _dense(repaired)
+    correction = max(float(np.abs(np.asarray(repaired.faces[f].surface.control_points)
+                                  - np.asarray(moved.faces[f].surface.control_points)).max())
+                     for f in range(4))
+    print(f"\nlofted wing, skin morphed, caps {[(f, r.control_points[1]) for f, r in caps.items()]} "
+          f"control points: gap {max(before.values()) / diag:.2e} -> {dense.max_g0_relative:.2e} "
+          f"(10x test points; OCC evaluation {max(after.values()) / diag:.2e}) of the diagonal; "
+          f"largest correction {correction / max(before.values()):.2f} x the largest gap")
+    assert max(before.values()) >= 1e-3 * diag
+    assert dense.max_g0_relative <= 1e-7, dense.summary()
+    assert max(after.values()) <= 1e-7 * diag
+    assert correction <= 5.0 * max(before.values())  # no blow-up outside the trimming loops
+    check = _export_checks(repaired, tmp_path / "wing.step", diag)
+    assert check.free_edges == 0
+
+
+def test_ubend_faces_follow_their_edges(tmp_path):
+    """The real U-bend (4 untrimmed degree-8 x 3 faces, an open shell): random moves of every
+    face's control points open gaps of 1e-3 of the diagonal along its 4 shared edges; the repair
+    closes them to round-off."""
+    ubend = jm.read_step(DATA / "ubend2.stp")
+    repair = jm.G0Repair(ubend)
+    assert len(repair.faces) == 4 and not any(r.refined for r in repair.report)
+    diag = float(ubend.diagonal())
+    moved = _perturbed(repair.reference, range(4), 1e-3 * diag, seed=5)
+    # the inlet and outlet rows bound one face each (free edges, not repaired): keep them
+    shared = set(ubend.shared_edges())
+    for f, face in enumerate(ubend.faces):
+        (u0, u1), (v0, v1) = face.surface.domain
+        pts = np.array(moved.faces[f].surface.control_points)
+        ref_pts = np.asarray(ubend.faces[f].surface.control_points)
+        for co in (c for loop in face.loops for c in loop.coedges if c.edge not in shared):
+            u, v = curve_derivatives_numpy(co.pcurve, np.array([np.mean(ubend.edges[co.edge].range)]))[0, 0]
+            rows = {0: np.isclose(u, u0), -1: np.isclose(u, u1)}
+            cols = {0: np.isclose(v, v0), -1: np.isclose(v, v1)}
+            assert sum(rows.values()) + sum(cols.values()) == 1
+            for k, on in rows.items():
+                if on:
+                    pts[k] = ref_pts[k]
+            for k, on in cols.items():
+                if on:
+                    pts[:, k] = ref_pts[:, k]
+        moved = eqx.tree_at(lambda b, f=f: b.faces[f].surface.control_points, moved, jnp.asarray(pts))
+    before = _dense(moved).max_g0_relative
+    after = _dense(_call(repair, moved))
+    print(f"\nU-bend: gap {before:.2e} -> {after.max_g0_relative:.2e} of the diagonal")
+    assert before >= 1e-3
+    assert after.max_g0_relative <= 1e-12, after.summary()
+    _export_checks(_call(repair, moved), tmp_path / "ubend.step", diag)

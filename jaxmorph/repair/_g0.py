@@ -7,13 +7,18 @@ $$r = R\,\hat P - E\,\hat Q ,$$
 
 with $R$ the face's rational basis at the stored p-curve points and $E$ the
 edge curves' basis at the test parameters (both fixed: computed once).
-The corrections of the selected control points Gamma are the minimum-norm
-least-squares solution $\delta P_\Gamma = -B^+ r$, $B = R_{:,\Gamma}$ (a
-pseudo-inverse by SVD with a relative cutoff, computed once), spread to the
-face's control points that touch no test point by a Wendland-C0 RBF centred
-at the Gamma points with $\sigma = 4 \max |\delta P_\Gamma|$ (points that
-touch a test point but are not in Gamma stay put, so the spreading cannot
-reopen the gaps).  The result is an exactly differentiable function of the
+The corrections of the selected control points Gamma are the weighted
+minimum-norm least-squares solution $\delta P_\Gamma = -W (B W)^+ r$,
+$B = R_{:,\Gamma}$ (a pseudo-inverse by SVD with a relative cutoff,
+computed once).  With the default ``gamma="weighted"``, Gamma is every
+control point whose basis reaches a test point and $W$ holds its largest
+normalized basis value (capped at 1: the paper's threshold points get 1);
+with ``gamma="mean"`` Gamma is the paper's set and $W = I$.  The
+corrections are spread to the face's control points that touch no test
+point by a Wendland-C0 RBF centred at the Gamma points with
+$\sigma = 4 \max |\delta P_\Gamma|$ (points that touch a test point but
+are not in Gamma stay put, so the spreading cannot reopen the gaps).
+The result is an exactly differentiable function of the
 morphed control points.
 
 The residual is taken in displacement form,
@@ -24,12 +29,14 @@ nothing, bit for bit.
 Notes:
     A face can follow its edges only where its control points can: a
     planar 2 x 2 cap cannot follow a morphed cubic section curve.  At
-    construction, each face is checked with smooth probe displacements
-    (monomials of degree 2-4): if the repaired gap between the test points
-    is not ``tolerance / gap_scale`` times the unrepaired one, the reference
-    face is refined (degree elevated to ``min_degree``, knots at the
-    p-curve images of the edge end points, then at the midpoints of the knot
-    spans where the probe gaps stay large) before any matrix is built.  The
+    construction, each face is checked with smooth probe displacements of
+    its edge curves (monomials of degree 2-4, the face kept where it is):
+    if the repaired gap between the test points is not ``tolerance /
+    gap_scale`` times the unrepaired one, the reference face is refined
+    (degree elevated to ``min_degree``, knots at the p-curve images of the
+    edge end points, then at the midpoints of the knot spans where the
+    probe gaps stay large, for at most ``max_rounds`` rounds, keeping the
+    best round) before any matrix is built.  The
     refined model is ``G0Repair.reference``: morph that one.  ``report``
     says what was done per face.
 """
@@ -49,6 +56,8 @@ from ..brep import BRep
 from ..nurbs import NurbsSurface
 from ..rbf import kernel_function
 from ._setup import (
+    GAMMA_MODES,
+    RCOND,
     FaceRefinement,
     build_problem,
     check_like_reference,
@@ -270,12 +279,36 @@ class G0Repair(eqx.Module):
         per_span, n_arc: test-point density (see ``edge_test_parameters``).
         per_cell: test points per knot cell of the face crossed by a p-curve.
         newton_steps: Gauss-Newton steps refining the p-curve parameters.
-        rcond: relative singular-value cutoff of the pseudo-inverse.
+        rcond: relative singular-value cutoff of the pseudo-inverse; None:
+            1e-6 with ``gamma="weighted"`` (the extra, weakly weighted
+            points make near-singular directions: with 1e-10 the wing-body's
+            refined tip cap took corrections of 0.6 chord), 1e-10 with
+            ``"mean"``.
+        gamma: which control points the least-squares solve corrects.
+            ``"mean"`` (default, the paper's Gamma): the points whose
+            normalized basis value (basis value over the mean non-zero
+            value at that test point) is at least 1 at some test point,
+            unweighted.  ``"weighted"``: every control point whose basis
+            function is non-zero at some test point, in a weighted
+            minimum-norm solution whose weights are the points' largest
+            normalized basis values capped at 1 (the paper's points get
+            weight 1, points that barely reach the test points take little
+            of the correction), and a refinement policy that probes moves
+            of the edges alone.  The paper's set leaves the other points
+            that reach the test points uncorrected, which stalls large
+            corrections: on the lofted wing with only the skin morphed
+            (gaps of 6.8e-3 of the diagonal at the planar caps) "mean"
+            stops at 2.5e-6 and "weighted" reaches 6.9e-8.  The price is
+            conditioning: "weighted" keeps singular values down to 1e-6 of
+            the largest (``rcond``), and derivatives through it round off
+            about 30x more (reverse against forward mode on the demo wing:
+            2.7e-12 of the summed terms, against 8.4e-14 with "mean").
 
     Attributes:
         reference: the (refined) reference model; morph this one.
         report: one `FaceRefinement` per refinable deformable face that has
             shared edges (faces with a junction edge are not refined).
+        gamma, rcond: the Gamma mode and pseudo-inverse cutoff used.
         faces: the faces repaired.
         edges: the edges repaired (junction edges excluded).
         junction_edges: the edges left to re-trimming (empty without ``fixed``).
@@ -333,16 +366,24 @@ class G0Repair(eqx.Module):
     ranks: tuple[int, ...] = eqx.field(static=True)
     n_test_points: tuple[int, ...] = eqx.field(static=True)
     tolerance: float = eqx.field(static=True)
+    gamma: str = eqx.field(static=True)
+    rcond: float = eqx.field(static=True)
 
     def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *, fixed=None,
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
-                 newton_steps: int = 3, rcond: float = 1e-10):
+                 newton_steps: int = 3, rcond: float | None = None, gamma: str = "mean"):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
             raise ValueError(f"tolerance and gap_scale must be positive, got {tolerance}, {gap_scale}")
+        if gamma not in GAMMA_MODES:
+            raise ValueError(f"gamma must be one of {GAMMA_MODES}, got {gamma!r}")
+        if rcond is None:
+            rcond = RCOND[gamma]
+        if not 0 < rcond < 1:
+            raise ValueError(f"rcond must be in (0, 1), got {rcond}")
         if per_cell not in range(1, 9):
             raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
         chosen = select_deformable(reference, deformable)
@@ -386,7 +427,7 @@ class G0Repair(eqx.Module):
                                      max_control_points=max_control_points,
                                      per_span=per_span, n_arc=n_arc, per_cell=per_cell, rcond=rcond,
                                      edge_offset=offset, edge_curves=curves, all_q=all_q,
-                                     centre=centre, half=half)
+                                     centre=centre, half=half, gamma=gamma)
                 if rep.refined:
                     surfaces[f] = s
                 report.append(rep)
@@ -401,7 +442,7 @@ class G0Repair(eqx.Module):
                 frozen = touching(surfaces[f], sides_of(refined, f, surfaces[f], per_span, n_arc,
                                                         per_cell, 0, edges=at_junction[f]))
                 left.append((f, int(frozen.size)))
-            problem = build_problem(f, surfaces[f], sides, offset, curves, rcond, frozen)
+            problem = build_problem(f, surfaces[f], sides, offset, curves, rcond, frozen, gamma)
             if problem.gamma.size:
                 problems.append(problem)
         # faces whose every Gamma point reaches a junction are left out: renumber the edge points
@@ -431,6 +472,8 @@ class G0Repair(eqx.Module):
         self.ranks = tuple(p.rank for p in problems)
         self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)
         self.tolerance = float(tolerance)
+        self.gamma = gamma
+        self.rcond = float(rcond)
 
     # -- calling ------------------------------------------------------------------
 

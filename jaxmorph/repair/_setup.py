@@ -21,8 +21,9 @@ from ..brep import BRep, edge_test_parameters
 from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
 from ._basis import apply_rows, curve_rows, spans, surface_rows
 
-__all__ = ["FaceProblem", "FaceRefinement", "Side", "build_problem", "check_like_reference",
-           "junction_edges", "refine_face", "select_deformable", "select_fixed", "sides_of", "touching"]
+__all__ = ["GAMMA_MODES", "RCOND", "FaceProblem", "FaceRefinement", "Side", "build_problem",
+           "check_like_reference", "junction_edges", "probe_face", "refine_face",
+           "select_deformable", "select_fixed", "sides_of", "touching"]
 
 
 @dataclass(frozen=True)
@@ -45,10 +46,12 @@ class FaceRefinement:
         knots_u, knots_v: the knot values inserted (after any elevation).
         control_points: number of control points before and after.
         probe_reduction: worst ratio (repaired / unrepaired gap of smooth
-            probe displacements, at points between the test points) before
-            and after the refinement.
+            probe displacements of the edge curves, at points between the
+            test points) before and after the refinement.
         geometry_change: largest distance between the reference and the
             refined surface at sample points (should be ~1e-15).
+        gamma: the control points the repair corrects on this face,
+            ``"mean"`` or ``"weighted"`` (see `G0Repair`'s ``gamma``).
     """
 
     face: int
@@ -58,6 +61,7 @@ class FaceRefinement:
     control_points: tuple[int, int]
     probe_reduction: tuple[float, float]
     geometry_change: float
+    gamma: str = "weighted"
 
     @property
     def refined(self) -> bool:
@@ -259,23 +263,49 @@ def _dense(idx, val, n):
     return sparse.csr_matrix((val.ravel(), (rows, idx.ravel())), shape=(idx.shape[0], n))
 
 
-def _select(r_idx, r_val, n, frozen=()):
-    """Gamma and the spreading targets.
+GAMMA_MODES = ("weighted", "mean")
 
-    Gamma: control points whose basis value at some test point is >= the mean
-    non-zero value there.  Spreading targets: the control points with no
-    basis value at any test point, so the spreading cannot reopen the gaps
-    the Gamma solve closed (moving points that touch the test points left
-    20x the least-squares residual there on the filleted box).  ``frozen``
-    control points are neither (they keep the morph).
-    """
+
+def _normalized(r_idx, r_val):
+    """Basis values divided by the mean non-zero value of their row (test point)."""
     nnz = np.maximum((r_val > 0).sum(1, keepdims=True), 1)
     mean = r_val.sum(1, keepdims=True) / nnz
-    chosen = np.unique(r_idx[r_val >= mean * (1.0 - 1e-12)])
+    return r_val / np.where(mean > 0, mean, 1.0)
+
+
+def _select(r_idx, r_val, n, frozen=(), gamma: str = "weighted"):
+    """The unknowns, their weights, and the spreading targets.
+
+    ``gamma="mean"`` (the paper's threshold): the unknowns are the control
+    points whose normalized basis value (basis value over the mean non-zero
+    value at that test point) is at least 1 at some test point, all with
+    weight 1.  ``gamma="weighted"``: every control point whose basis value is
+    non-zero at some test point, weighted by its largest normalized basis
+    value capped at 1 -- the paper's points keep weight 1, a point that only
+    grazes the test points gets a small one (see `build_problem`).
+
+    Spreading targets: the control points with no basis value at any test
+    point, so the spreading cannot reopen the gaps the solve closed (moving
+    points that touch the test points left 20x the least-squares residual
+    there on the filleted box).  ``frozen`` control points are neither (they
+    keep the morph).
+    """
+    if gamma not in GAMMA_MODES:
+        raise ValueError(f"gamma must be one of {GAMMA_MODES}, got {gamma!r}")
+    normalized = _normalized(r_idx, r_val)
     touched = np.unique(r_idx[r_val != 0])
     others = np.setdiff1d(np.arange(n), touched)
     frozen = np.asarray(frozen, dtype=int)
-    return np.setdiff1d(chosen, frozen), np.setdiff1d(others, frozen)
+    if gamma == "mean":
+        chosen = np.unique(r_idx[normalized >= 1.0 - 1e-12])
+        chosen = np.setdiff1d(chosen, frozen)
+        weights = np.ones(chosen.size)
+    else:
+        chosen = np.setdiff1d(touched, frozen)
+        best = np.zeros(n)
+        np.maximum.at(best, r_idx.ravel(), normalized.ravel())
+        weights = np.minimum(best[chosen], 1.0)
+    return chosen, weights, np.setdiff1d(others, frozen)
 
 
 def touching(surface: NurbsSurface, sides: list[Side]) -> np.ndarray:
@@ -290,17 +320,26 @@ def touching(surface: NurbsSurface, sides: list[Side]) -> np.ndarray:
 
 
 def build_problem(face: int, surface: NurbsSurface, sides: list[Side], edge_offset: dict,
-                  edge_curves: dict, rcond: float, frozen=()) -> FaceProblem:
+                  edge_curves: dict, rcond: float, frozen=(), gamma: str = "weighted") -> FaceProblem:
     """The G0 problem of one face; ``frozen`` control points keep the morph (not in Gamma, not
-    spread to)."""
+    spread to).
+
+    The correction ``x`` of the unknowns is the weighted minimum-norm least-squares solution of
+    ``B x = r``: with ``x = W y`` (``W`` the weights of `_select`), ``y`` is the minimum-norm
+    solution of ``B W y = r`` (truncated SVD, relative cutoff ``rcond``).  A control point with a
+    small weight -- one that barely reaches the test points, such as a corner point of a trimmed
+    face outside its trimming loop -- can then only take a small part of the correction, which
+    the plain minimum-norm solution over every touching point would blow up (1e4 model units on
+    the filleted box's top face).
+    """
     n = surface.control_points.shape[0] * surface.control_points.shape[1]
     r_idx, r_val, e_idx, e_val = _stack_rows(surface, sides, edge_offset, edge_curves)
-    gamma, others = _select(r_idx, r_val, n, frozen)
-    B = _dense(r_idx, r_val, n)[:, gamma].toarray()
+    chosen, weights, others = _select(r_idx, r_val, n, frozen, gamma)
+    B = _dense(r_idx, r_val, n)[:, chosen].toarray() * weights
     u, sv, vt = np.linalg.svd(B, full_matrices=False)
     keep = sv > rcond * sv[0] if sv.size and sv[0] > 0 else np.zeros(sv.shape, bool)
-    pinv = (vt[keep].T / sv[keep]) @ u[:, keep].T
-    return FaceProblem(face, r_idx, r_val, e_idx, e_val, gamma, others, pinv, int(keep.sum()))
+    pinv = weights[:, None] * ((vt[keep].T / sv[keep]) @ u[:, keep].T)
+    return FaceProblem(face, r_idx, r_val, e_idx, e_val, chosen, others, pinv, int(keep.sum()))
 
 
 # -- the refinement policy -------------------------------------------------------------
@@ -318,12 +357,26 @@ def _probe_fields(points: np.ndarray, centre: np.ndarray, half: float) -> np.nda
     return np.stack(cols, 1)
 
 
-def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, centre, half, rcond):
-    """Worst repaired/unrepaired probe-gap ratio between test points, and where it is too large."""
-    prob = build_problem(face, surface, sides, edge_offset, edge_curves, rcond)
-    pts = np.asarray(surface.control_points).reshape(-1, 3)
-    fp = _probe_fields(pts, centre, half)
+def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, centre, half, rcond,
+           gamma="weighted"):
+    """Worst repaired/unrepaired probe-gap ratio between test points, and where it is too large.
+
+    ``gamma="weighted"``: the probes move the edge curves' control points by smooth fields and
+    keep the face, which must follow any smooth move of its boundary (the gap a morph opens at
+    a trimmed face that it left, or moved differently).  ``gamma="mean"`` (the paper's set, kept
+    as it was measured before the weighted mode existed): the face's control points move by the
+    same fields as the edges', which probes only the mismatch of sampling one field at two sets
+    of control points.  On the planar caps of the lofted wing that ratio stays near 5e-3
+    however far the cap is refined, while the edge-only ratio of the weighted mode falls with
+    refinement (1e-3 at 2 spans, 2e-5 at 32), as the repaired gaps of real morphs do.
+    """
+    prob = build_problem(face, surface, sides, edge_offset, edge_curves, rcond, gamma=gamma)
     fq = _probe_fields(all_q, centre, half)
+    n = surface.control_points.shape[0] * surface.control_points.shape[1]
+    if gamma == "mean":
+        fp = _probe_fields(np.asarray(surface.control_points).reshape(-1, 3), centre, half)
+    else:
+        fp = np.zeros((n, fq.shape[1]))
     r = apply_rows(prob.r_idx, prob.r_val, fp) - apply_rows(prob.e_idx, prob.e_val, fq)
     dg = -prob.pinv @ r
     v_idx, v_val, ve_idx, ve_val = _stack_rows(surface, checks, edge_offset, edge_curves)
@@ -332,11 +385,35 @@ def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, 
     corr[prob.gamma] = dg
     after = before + apply_rows(v_idx, v_val, corr)
     scale = np.abs(before).max(0)
-    live = scale > 1e-12 * max(1.0, float(np.abs(fp).max()))
+    live = scale > 1e-12 * max(1.0, float(np.abs(fp).max()), float(np.abs(fq).max()))
     if not live.any():
-        return 0.0, np.zeros(before.shape[0], bool)
+        return 0.0, np.zeros(before.shape[0])
     ratio = np.abs(after[:, live]) / scale[live]
     return float(ratio.max()), ratio.max(1)
+
+
+RCOND = {"weighted": 1e-6, "mean": 1e-10}  # default relative cutoffs of the pseudo-inverse
+
+
+def probe_face(brep: BRep, face: int, surface: NurbsSurface, *, per_span: int, n_arc: int,
+               per_cell: int, rcond: float, edge_offset: dict, edge_curves: dict,
+               all_q: np.ndarray, centre: np.ndarray, half: float, gamma: str = "weighted"):
+    """``(ratio, per_point, uv)``: the probe of `_probe` on ``surface``, at points between the
+    test points ``uv``."""
+    sides = sides_of(brep, face, surface, per_span, n_arc, per_cell, newton_steps=0)
+    checks = [Side(sd.edge, t, t, _uv_on(brep, face, sd.edge, t, 0)) for sd, t in
+              ((sd, _between(sd.t)) for sd in sides)]
+    # a seam: the second use of the edge takes the second p-curve
+    seen: dict[int, int] = {}
+    fixed = []
+    for sd, ck in zip(sides, checks):
+        k = seen.get(sd.edge, 0)
+        seen[sd.edge] = k + 1
+        fixed.append(ck if k == 0 else Side(ck.edge, ck.t, ck.t, _uv_on(brep, face, ck.edge, ck.t, k)))
+    uv = np.concatenate([c.uv for c in fixed])
+    ratio, per_point = _probe(brep, face, surface, sides, fixed, edge_offset, edge_curves, all_q,
+                              centre, half, rcond, gamma)
+    return ratio, per_point, uv
 
 
 def _insert_values(kv: KnotVector, values) -> KnotVector:
@@ -366,34 +443,25 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
                 max_control_points: int,
                 per_span: int, n_arc: int, per_cell: int, rcond: float, edge_offset: dict,
                 edge_curves: dict, all_q: np.ndarray, centre: np.ndarray, half: float,
-                ) -> tuple[NurbsSurface, FaceRefinement]:
+                gamma: str = "weighted") -> tuple[NurbsSurface, FaceRefinement]:
     """Refine the reference surface of ``face`` until probe gaps shrink by ``reduction``."""
     original = brep.faces[face].surface.clamped()
     surface = original
 
     def check(s):
-        sides = sides_of(brep, face, s, per_span, n_arc, per_cell, newton_steps=0)
-        checks = [Side(sd.edge, t, t, _uv_on(brep, face, sd.edge, t, 0)) for sd, t in
-                  ((sd, _between(sd.t)) for sd in sides)]
-        # a seam: the second use of the edge takes the second p-curve
-        seen: dict[int, int] = {}
-        fixed = []
-        for sd, ck in zip(sides, checks):
-            k = seen.get(sd.edge, 0)
-            seen[sd.edge] = k + 1
-            fixed.append(ck if k == 0 else Side(ck.edge, ck.t, ck.t, _uv_on(brep, face, ck.edge, ck.t, k)))
-        ratio, per_point = _probe(brep, face, s, sides, fixed, edge_offset, edge_curves, all_q,
-                                  centre, half, rcond)
-        uv = np.concatenate([c.uv for c in fixed])
-        return ratio, per_point, uv
+        return probe_face(brep, face, s, per_span=per_span, n_arc=n_arc,
+                          per_cell=per_cell, rcond=rcond, edge_offset=edge_offset,
+                          edge_curves=edge_curves, all_q=all_q, centre=centre, half=half,
+                          gamma=gamma)
 
     ratio0, per_point, uv = check(surface)
     ratio = ratio0
     kv_u, kv_v = surface.knot_vector_u, surface.knot_vector_v
     rounds = 0
+    best = (surface, ratio)
     while ratio > reduction and rounds < max_rounds:
         rounds += 1
-        previous = (surface, ratio, per_point, uv, kv_u, kv_v)
+        previous = (surface, ratio)
         if rounds == 1:
             kv_u = elevated_knot_vector(kv_u, max(0, min_degree - kv_u.degree))
             kv_v = elevated_knot_vector(kv_v, max(0, min_degree - kv_v.degree))
@@ -416,9 +484,17 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
             break
         surface = refine_surface(original, kv_u, kv_v)
         ratio, per_point, uv = check(surface)
-        if ratio > previous[1] and rounds > 1:  # refinement made it worse: keep the last one
-            surface, ratio, per_point, uv, kv_u, kv_v = previous
-            break
+        if gamma == "mean":
+            if ratio > previous[1] and rounds > 1:  # refinement made it worse: keep the last one
+                best = previous
+                break
+            best = (surface, ratio)
+        elif ratio < best[1]:
+            # weighted: a round that inserts only a few knots can make the probe slightly worse
+            # before the next one makes it better (the planar caps of the lofted wing): keep
+            # refining, and keep the best surface seen
+            best = (surface, ratio)
+    surface, ratio = best
     (u0, u1), (v0, v1) = original.domain
     uu, vv = np.meshgrid(np.linspace(u0, u1, 23), np.linspace(v0, v1, 23), indexing="ij")
     uu, vv = uu.ravel(), vv.ravel()
@@ -434,5 +510,5 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
     n1 = surface.control_points.shape[0] * surface.control_points.shape[1]
     report = FaceRefinement(face, ((original.degree_u, original.degree_v),
                                    (surface.degree_u, surface.degree_v)),
-                            new_u, new_v, (n0, n1), (ratio0, ratio), change)
+                            new_u, new_v, (n0, n1), (ratio0, ratio), change, gamma)
     return surface, report
