@@ -163,6 +163,8 @@ def _broken(small, tmp_path, old: str, new: str) -> tuple[Path, str]:
     ("sigma = 2.4", "sigma = 2.4\nsigmas = 3", "steps[0].sigmas", "sigmas =", "unknown key"),
     ("handles = [0]\n", "handles = [0, 2]\n", "dofs[1].handles", "handles = [0, 2]", "out of range"),
     ('direction = "z"', 'direction = "up"', "dofs[0].direction", 'direction = "up"', "must be one of"),
+    ('deformable = "all"', 'deformable = "all"\ng0_gamma = "all"', "model.g0_gamma", "g0_gamma =",
+     "must be one of"),
     # a design vector of the wrong length, and one outside its bounds
     ("b = [1.0, -0.5]", "b = [1.0]", "design.b", "b =", "2 design variables"),
     ("b = [1.0, -0.5]", "b = [1.0, -5.0]", "design.b", "b =", "outside"),
@@ -213,6 +215,17 @@ def test_bundled_demo_case_loads():
     assert case.surface.is_file() and case.surface.stat().st_size < 1_000_000
     assert case.model_step.stat().st_size < 1_000_000
     assert case.outputs["dir"].name == "somewhere"
+
+
+def test_g0_gamma_reaches_the_repair(small, tmp_path):
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.cli._run import _build
+
+    assert load_case(small / "case.toml").g0_gamma == "mean"
+    path, _ = _broken(small, tmp_path, 'repair = "none"', 'repair = "g0"\ng0_gamma = "Weighted"')
+    case = load_case(path)
+    assert case.g0_gamma == "weighted"
+    assert _build(case, None, cache=False).g0.gamma == "weighted"
 
 
 def test_fixed_plane_holds_the_control_points_on_it(small, tmp_path):

@@ -70,10 +70,11 @@ __all__ = ["Case", "CaseError", "load_case"]
 
 _REQUIRED = object()
 _REPAIRS = ("g0", "g1", "none")
+_G0_GAMMAS = ("mean", "weighted")
 _AXES = ("x", "y", "z")
 _CYLINDRICAL = ("radial", "azimuthal", "axial")
 _SECTIONS = {
-    "model": {"step", "fixed", "deformable", "repair"},
+    "model": {"step", "fixed", "deformable", "repair", "g0_gamma"},
     "steps": {"kernel", "sigma", "handles", "fixed", "fixed_plane", "degree"},
     "dofs": {"name", "step", "handles", "direction", "scale", "lower", "upper", "axis_point",
              "axis_direction", "measure"},
@@ -183,7 +184,8 @@ class Case:
         brep: the reference model read from ``model.step``.
         steps, dofs, dof_names, b: the morph steps (`jaxmorph.MorphStep`), the
             design variables (`jaxmorph.Dof`), their names and the design vector.
-        fixed, deformable, repair: the model settings (face numbers, "g0" ...).
+        fixed, deformable, repair, g0_gamma: the model settings (face numbers, "g0",
+            `jaxmorph.G0Repair`'s ``gamma`` ...).
         surface, marker, volume, volume_marker, cache: grid files (Paths or None).
         outputs: output name -> Path (``dir``, ``step``, ``surface_grid``, ...).
         check: the ``[check]`` settings.
@@ -197,6 +199,7 @@ class Case:
     fixed: tuple[int, ...] = ()
     deformable: tuple[int, ...] = ()
     repair: str = "g0"
+    g0_gamma: str = "mean"
     steps: list = field(default_factory=list)
     dofs: list = field(default_factory=list)
     dof_names: list = field(default_factory=list)
@@ -353,6 +356,9 @@ def load_case(path, *, out_dir=None) -> Case:
     case.repair = case.get(model, "model", "repair", "str", "g0").lower()
     if case.repair not in _REPAIRS:
         raise case.error("model.repair", f"must be one of {list(_REPAIRS)}, got {model['repair']!r}")
+    case.g0_gamma = case.get(model, "model", "g0_gamma", "str", "mean").lower()
+    if case.g0_gamma not in _G0_GAMMAS:
+        raise case.error("model.g0_gamma", f"must be one of {list(_G0_GAMMAS)}, got {model['g0_gamma']!r}")
 
     # [[steps]]
     steps = data.get("steps")

@@ -138,6 +138,8 @@ def _build(case: Case, grids: Grids | None, cache: bool):
             kwargs["grid_options"] = {"cache": case.cache}
         if grids.volume is not None:
             kwargs["volume"] = jm.VolumeDeformer(grids.volume.points, grids.wall)
+    if case.repair != "none" and case.g0_gamma != "mean":
+        kwargs["g0_options"] = {"gamma": case.g0_gamma}
     try:
         return jm.Parameterization(case.brep, space, deformable=list(case.deformable),
                                    repair=None if case.repair == "none" else case.repair,
