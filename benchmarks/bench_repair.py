@@ -118,7 +118,7 @@ def main(argv=None):
     def without_precomputation():
         for f in repair.faces:  # what the precomputation saves: rows, Gamma, SVD, per face
             sides = sides_of(ref, f, surfaces[f], 4, 24, 4, 3)
-            build_problem(f, surfaces[f], sides, offset, curves, 1e-10)
+            build_problem(f, surfaces[f], sides, offset, curves, repair.rcond, gamma=repair.gamma)
         return run(repair, moved).faces[0].surface.control_points
 
     t0 = time.perf_counter()

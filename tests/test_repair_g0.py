@@ -34,6 +34,11 @@ def wing_repair(wing):
     return jm.G0Repair(wing, deformable=[0, 1], refine=False)
 
 
+@pytest.fixture(scope="module")
+def wing_repair_weighted(wing):
+    return jm.G0Repair(wing, deformable=[0, 1], refine=False, gamma="weighted")
+
+
 def _dense(brep):
     return jm.continuity(brep, per_span=40, n_arc=240)
 
@@ -79,7 +84,10 @@ def test_zero_morph_changes_nothing(wing, wing_repair):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_jacobian_matches_central_differences(wing, wing_repair):
+@pytest.mark.parametrize("gamma", ["mean", "weighted"])
+def test_jacobian_matches_central_differences(request, gamma):
+    wing_repair = request.getfixturevalue("wing_repair" if gamma == "mean" else "wing_repair_weighted")
+    assert wing_repair.gamma == gamma
     ref = wing_repair.reference
     lo, hi = (np.asarray(a) for a in ref.bounding_box())
     handles = np.array([lo, hi, 0.5 * (lo + hi) + [0.0, 0.0, 0.2]])
@@ -226,6 +234,7 @@ def test_planar_caps_and_strip_follow_a_morphed_skin(tmp_path):
     repair = jm.G0Repair(brep, gamma="weighted")
     assert repair.faces == (0, 1, 2, 3) and repair.gamma == "weighted"
     caps = {r.face: r for r in repair.report if r.face in (2, 3)}
+    assert set(caps) == {2, 3}
     assert all(r.refined and r.geometry_change <= 1e-13 for r in caps.values())
     ref = repair.reference
     diag = float(ref.diagonal())
@@ -281,8 +290,9 @@ def test_ubend_faces_follow_their_edges(tmp_path):
                     pts[:, k] = ref_pts[:, k]
         moved = eqx.tree_at(lambda b, f=f: b.faces[f].surface.control_points, moved, jnp.asarray(pts))
     before = _dense(moved).max_g0_relative
-    after = _dense(_call(repair, moved))
+    repaired = _call(repair, moved)
+    after = _dense(repaired)
     print(f"\nU-bend: gap {before:.2e} -> {after.max_g0_relative:.2e} of the diagonal")
     assert before >= 1e-3
     assert after.max_g0_relative <= 1e-12, after.summary()
-    _export_checks(_call(repair, moved), tmp_path / "ubend.step", diag)
+    _export_checks(repaired, tmp_path / "ubend.step", diag)

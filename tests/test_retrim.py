@@ -400,10 +400,11 @@ def _composed(rt, g0, m):
 class Composed:
     """G0Repair (junctions left to the Retrim of the ``wing`` case), a morph that also bends the tip."""
 
-    def __init__(self, wing):
+    def __init__(self, wing, gamma: str = "mean"):
         self.wing = wing
         # the cap refined to degree 4 meets the bent tip to ~2e-8 of the diagonal (degree 3: ~1e-7)
-        self.g0 = jm.G0Repair(wing.reference, deformable=wing.deformable, fixed=wing.fixed, min_degree=4)
+        self.g0 = jm.G0Repair(wing.reference, deformable=wing.deformable, fixed=wing.fixed, min_degree=4,
+                              gamma=gamma)
         self.handles = np.concatenate([wing.handles, OUTER_HANDLES])
         self.morph = jm.MultiStepMorph([jm.MorphStep(self.handles, "wendland_c2", 1.8)])
         self.call = eqx.filter_jit(_composed)
@@ -427,6 +428,13 @@ def composed(wing):
     return Composed(wing)
 
 
+@pytest.fixture(scope="module")
+def composed_weighted(wing):
+    """As ``composed`` with ``gamma="weighted"``: the junction faces' frozen control points must
+    stay out of its (larger) set of corrected points too."""
+    return Composed(wing, gamma="weighted")
+
+
 def test_g0_repair_leaves_the_junctions_to_retrim(wing, composed):
     g0, rt = composed.g0, wing.retrim
     assert set(g0.junction_edges) == {j.edge for j in rt.junctions}
@@ -444,9 +452,11 @@ def test_g0_repair_leaves_the_junctions_to_retrim(wing, composed):
         jm.G0Repair(wing.reference, deformable=wing.deformable, fixed=[])
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_composes_with_g0_repair(wing, composed, seed):
+@pytest.mark.parametrize("gamma, seed", [("mean", s) for s in SEEDS] + [("weighted", SEEDS[0])])
+def test_composes_with_g0_repair(wing, request, gamma, seed):
     """morph -> G0 -> Retrim: the cap meets the bent tip, the junction is re-trimmed, every edge G0."""
+    composed = request.getfixturevalue("composed" if gamma == "mean" else "composed_weighted")
+    assert composed.g0.gamma == gamma
     m, out, points, repaired = composed.run(seed)
     d = wing.diag
     cap = composed.g0.faces[0]
@@ -460,7 +470,7 @@ def test_composes_with_g0_repair(wing, composed, seed):
         xa = occ_surface_d0(surface_to_occ(sa), jp.uv[:, 0], jp.uv[:, 1])
         xb = occ_surface_d0(surface_to_occ(sb), jp.st[:, 0], jp.st[:, 1])
         on_both = max(on_both, float(np.abs(xa - xb).max()), float(np.abs(xa - np.asarray(jp.points)).max()))
-    print(f"\nmorph -> G0 -> Retrim, seed {seed}: max G0 {after.max_g0_relative:.2e} (edge "
+    print(f"\nmorph -> G0 ({gamma}) -> Retrim, seed {seed}: max G0 {after.max_g0_relative:.2e} (edge "
           f"{after.worst_g0().edge}; by OCC at 401 points per edge {max(by_occ.values()) / d:.2e}), "
           f"cap edges {max(before.values()) / d:.2e} -> {max(by_occ[i] for i in cap_edges) / d:.2e}, "
           f"junction on both surfaces {on_both / d:.2e} (of the diagonal)")

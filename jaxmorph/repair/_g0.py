@@ -10,10 +10,10 @@ edge curves' basis at the test parameters (both fixed: computed once).
 The corrections of the selected control points Gamma are the weighted
 minimum-norm least-squares solution $\delta P_\Gamma = -W (B W)^+ r$,
 $B = R_{:,\Gamma}$ (a pseudo-inverse by SVD with a relative cutoff,
-computed once).  With the default ``gamma="weighted"``, Gamma is every
+computed once).  With ``gamma="weighted"``, Gamma is every
 control point whose basis reaches a test point and $W$ holds its largest
 normalized basis value (capped at 1: the paper's threshold points get 1);
-with ``gamma="mean"`` Gamma is the paper's set and $W = I$.  The
+with the default ``gamma="mean"`` Gamma is the paper's set and $W = I$.  The
 corrections are spread to the face's control points that touch no test
 point by a Wendland-C0 RBF centred at the Gamma points with
 $\sigma = 4 \max |\delta P_\Gamma|$ (points that touch a test point but
@@ -29,13 +29,15 @@ nothing, bit for bit.
 Notes:
     A face can follow its edges only where its control points can: a
     planar 2 x 2 cap cannot follow a morphed cubic section curve.  At
-    construction, each face is checked with smooth probe displacements of
-    its edge curves (monomials of degree 2-4, the face kept where it is):
+    construction, each face is checked with smooth probe displacements
+    (monomials of degree 2-4; ``gamma="mean"``: of the face and its edge
+    curves alike, ``"weighted"``: of the edge curves alone, the face kept):
     if the repaired gap between the test points is not ``tolerance /
     gap_scale`` times the unrepaired one, the reference face is refined
     (degree elevated to ``min_degree``, knots at the p-curve images of the
     edge end points, then at the midpoints of the knot spans where the
-    probe gaps stay large, for at most ``max_rounds`` rounds, keeping the
+    probe gaps stay large, for at most ``max_rounds`` rounds; "mean" stops
+    at the first round that probes worse, "weighted" goes on and keeps the
     best round) before any matrix is built.  The
     refined model is ``G0Repair.reference``: morph that one.  ``report``
     says what was done per face.
@@ -382,8 +384,8 @@ class G0Repair(eqx.Module):
             raise ValueError(f"gamma must be one of {GAMMA_MODES}, got {gamma!r}")
         if rcond is None:
             rcond = RCOND[gamma]
-        if not 0 < rcond < 1:
-            raise ValueError(f"rcond must be in (0, 1), got {rcond}")
+        if not 0 <= rcond < 1:
+            raise ValueError(f"rcond must be in [0, 1), got {rcond}")
         if per_cell not in range(1, 9):
             raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
         chosen = select_deformable(reference, deformable)

@@ -46,8 +46,10 @@ class FaceRefinement:
         knots_u, knots_v: the knot values inserted (after any elevation).
         control_points: number of control points before and after.
         probe_reduction: worst ratio (repaired / unrepaired gap of smooth
-            probe displacements of the edge curves, at points between the
-            test points) before and after the refinement.
+            probe displacements, at points between the test points) before
+            and after the refinement: displacements of the face and its edge
+            curves with ``gamma="mean"``, of the edge curves alone with
+            ``"weighted"`` (see `_probe`).
         geometry_change: largest distance between the reference and the
             refined surface at sample points (should be ~1e-15).
         gamma: the control points the repair corrects on this face,
@@ -61,7 +63,7 @@ class FaceRefinement:
     control_points: tuple[int, int]
     probe_reduction: tuple[float, float]
     geometry_change: float
-    gamma: str = "weighted"
+    gamma: str = "mean"
 
     @property
     def refined(self) -> bool:
@@ -263,7 +265,7 @@ def _dense(idx, val, n):
     return sparse.csr_matrix((val.ravel(), (rows, idx.ravel())), shape=(idx.shape[0], n))
 
 
-GAMMA_MODES = ("weighted", "mean")
+GAMMA_MODES = ("mean", "weighted")
 
 
 def _normalized(r_idx, r_val):
@@ -273,7 +275,7 @@ def _normalized(r_idx, r_val):
     return r_val / np.where(mean > 0, mean, 1.0)
 
 
-def _select(r_idx, r_val, n, frozen=(), gamma: str = "weighted"):
+def _select(r_idx, r_val, n, frozen=(), gamma: str = "mean"):
     """The unknowns, their weights, and the spreading targets.
 
     ``gamma="mean"`` (the paper's threshold): the unknowns are the control
@@ -320,7 +322,7 @@ def touching(surface: NurbsSurface, sides: list[Side]) -> np.ndarray:
 
 
 def build_problem(face: int, surface: NurbsSurface, sides: list[Side], edge_offset: dict,
-                  edge_curves: dict, rcond: float, frozen=(), gamma: str = "weighted") -> FaceProblem:
+                  edge_curves: dict, rcond: float, frozen=(), gamma: str = "mean") -> FaceProblem:
     """The G0 problem of one face; ``frozen`` control points keep the morph (not in Gamma, not
     spread to).
 
@@ -358,7 +360,7 @@ def _probe_fields(points: np.ndarray, centre: np.ndarray, half: float) -> np.nda
 
 
 def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, centre, half, rcond,
-           gamma="weighted"):
+           gamma="mean"):
     """Worst repaired/unrepaired probe-gap ratio between test points, and where it is too large.
 
     ``gamma="weighted"``: the probes move the edge curves' control points by smooth fields and
@@ -385,7 +387,8 @@ def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, 
     corr[prob.gamma] = dg
     after = before + apply_rows(v_idx, v_val, corr)
     scale = np.abs(before).max(0)
-    live = scale > 1e-12 * max(1.0, float(np.abs(fp).max()), float(np.abs(fq).max()))
+    size = np.abs(fp if gamma == "mean" else fq).max()
+    live = scale > 1e-12 * max(1.0, float(size))
     if not live.any():
         return 0.0, np.zeros(before.shape[0])
     ratio = np.abs(after[:, live]) / scale[live]
@@ -397,7 +400,7 @@ RCOND = {"weighted": 1e-6, "mean": 1e-10}  # default relative cutoffs of the pse
 
 def probe_face(brep: BRep, face: int, surface: NurbsSurface, *, per_span: int, n_arc: int,
                per_cell: int, rcond: float, edge_offset: dict, edge_curves: dict,
-               all_q: np.ndarray, centre: np.ndarray, half: float, gamma: str = "weighted"):
+               all_q: np.ndarray, centre: np.ndarray, half: float, gamma: str = "mean"):
     """``(ratio, per_point, uv)``: the probe of `_probe` on ``surface``, at points between the
     test points ``uv``."""
     sides = sides_of(brep, face, surface, per_span, n_arc, per_cell, newton_steps=0)
@@ -443,7 +446,7 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
                 max_control_points: int,
                 per_span: int, n_arc: int, per_cell: int, rcond: float, edge_offset: dict,
                 edge_curves: dict, all_q: np.ndarray, centre: np.ndarray, half: float,
-                gamma: str = "weighted") -> tuple[NurbsSurface, FaceRefinement]:
+                gamma: str = "mean") -> tuple[NurbsSurface, FaceRefinement]:
     """Refine the reference surface of ``face`` until probe gaps shrink by ``reduction``."""
     original = brep.faces[face].surface.clamped()
     surface = original
