@@ -296,3 +296,73 @@ def test_ubend_faces_follow_their_edges(tmp_path):
     assert before >= 1e-3
     assert after.max_g0_relative <= 1e-12, after.summary()
     _export_checks(repaired, tmp_path / "ubend.step", diag)
+
+
+def test_lead_faces_close_the_filleted_box_at_its_tangent_corners(tmp_path):
+    """The top and bottom of the filleted box (trimming loops with tangent corners, where no face
+    correction reaches 1e-7) lead the edges they share with the untrimmed sides and fillets."""
+    box = brep_from_occ(filleted_box().wrapped, name="filleted box")
+    repair = jm.G0Repair(box, lead=[1, 4])
+    assert repair.lead.faces == (1, 4) and len(repair.lead.edges) == 16  # 8 lines, 8 arcs
+    ref = repair.reference
+    diag = float(ref.diagonal())
+    assert jm.continuity(ref).max_g0_relative <= 1e-13  # the refinement is exact
+    lo, hi = (np.asarray(a) for a in ref.bounding_box())
+    rng = np.random.default_rng(0)
+    handles = lo + (hi - lo) * rng.uniform(size=(6, 3))
+    morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 0.6 * diag)])
+    space = jm.DesignSpace(morph, [jm.Dof(0, k, "z", 0.06 * diag) for k in (0, 1)])
+    d = rng.uniform(-1.0, 1.0, size=handles.shape) * 0.06 * diag
+
+    @eqx.filter_jit
+    def run(repair, b):
+        disp = [jnp.asarray(d) + space.displacements(b)[0]]
+        moved = jm.morph_brep(repair.reference, morph, disp)
+        return moved, repair(moved)
+
+    moved, repaired = run(repair, jnp.zeros(2))
+    before, after, dense = _side_gaps(moved), _side_gaps(repaired), _dense(repaired)
+    correction = max(float(np.abs(np.asarray(repaired.faces[f].surface.control_points)
+                                  - np.asarray(moved.faces[f].surface.control_points)).max())
+                     for f in range(len(ref.faces)))
+    print(f"\nfilleted box, top and bottom leading: gap {max(before.values()) / diag:.2e} -> "
+          f"{dense.max_g0_relative:.2e} (10x test points; OCC evaluation "
+          f"{max(after.values()) / diag:.2e}) of the diagonal; largest correction "
+          f"{correction / max(before.values()):.2f} x the largest gap")
+    assert max(before.values()) >= 1e-3 * diag
+    assert dense.max_g0_relative <= 1e-7, dense.summary()
+    assert max(after.values()) <= 1e-7 * diag
+    assert correction <= 5.0 * max(before.values())
+    for f in (1, 4):  # the lead faces keep their morphed surfaces, up to the edge fits' errors
+        assert np.abs(np.asarray(repaired.faces[f].surface.control_points)
+                      - np.asarray(moved.faces[f].surface.control_points)).max() <= 1e-7 * diag
+    # a zero morph changes nothing; the repaired points are differentiable
+    out = eqx.filter_jit(lambda r, m: r(m))(repair, ref)
+    for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+    def points(b):
+        moved = jm.morph_brep(ref, morph, [jnp.asarray(d) + space.displacements(b)[0]])
+        return jnp.concatenate([f.surface.control_points.reshape(-1) for f in repair(moved).faces])
+
+    b0 = jnp.array([0.3, -0.4])
+    jac = np.asarray(jax.jit(jax.jacfwd(points))(b0))
+    f = jax.jit(points)
+    h = 1e-6
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        fd = (np.asarray(f(b0 + e)) - np.asarray(f(b0 - e))) / (2 * h)
+        np.testing.assert_allclose(jac[:, k], fd, atol=1e-7 * np.abs(fd).max())
+    assert np.abs(jac).max() > 1e-3
+    check = _export_checks(repaired, tmp_path / "box.step", diag)
+    assert check.free_edges == 0
+
+
+def test_lead_argument_errors():
+    box = brep_from_occ(filleted_box().wrapped, name="filleted box")
+    with pytest.raises(ValueError, match=r"lead: faces \[1\] are not deformable"):
+        jm.G0Repair(box, deformable=[0, 2], lead=[1])
+    # a side plane shares its top edge with the trimmed top: the top cannot follow a refit edge
+    with pytest.raises(ValueError, match="lead: edge .* of lead face 0 is not an affine iso-line"):
+        jm.G0Repair(box, lead=[0])
