@@ -24,6 +24,7 @@ from OCP.gp import gp_Pnt, gp_Pnt2d, gp_Vec, gp_Vec2d
 
 __all__ = [
     "occ_edge_deviations",
+    "occ_read_step",
     "occ_curve_d0",
     "occ_curve_d1",
     "occ_curve_d2",
@@ -216,6 +217,18 @@ def occ_insert_knot_surface(
     return poles.reshape(nu, nv, 3), weights.reshape(nu, nv), knots_u, knots_v
 
 
+def occ_read_step(path):
+    """The shape of the STEP file ``path`` as OCC reads it (no jaxmorph; OCC's default unit)."""
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPControl import STEPControl_Reader
+
+    reader = STEPControl_Reader()
+    if reader.ReadFile(str(path)) != IFSelect_ReturnStatus.IFSelect_RetDone:
+        raise OSError(f"{path}: OCC cannot read it")
+    reader.TransferRoots()
+    return reader.OneShape()
+
+
 def occ_edge_deviations(path, n: int = 230) -> list[tuple[float, float]]:
     """Per (edge, face) use in the STEP file ``path``, as OCC reads it: ``(deviation, tolerance)``.
 
@@ -227,17 +240,11 @@ def occ_edge_deviations(path, n: int = 230) -> list[tuple[float, float]]:
     """
     from OCP.BRep import BRep_Tool
     from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Curve2d, BRepAdaptor_Surface
-    from OCP.IFSelect import IFSelect_ReturnStatus
-    from OCP.STEPControl import STEPControl_Reader
     from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
-    reader = STEPControl_Reader()
-    if reader.ReadFile(str(path)) != IFSelect_ReturnStatus.IFSelect_RetDone:
-        raise OSError(f"{path}: OCC cannot read it")
-    reader.TransferRoots()
-    shape = reader.OneShape()
+    shape = occ_read_step(path)
     out = []
     faces = TopExp_Explorer(shape, TopAbs_FACE)
     p2, p3, q3 = gp_Pnt2d(), gp_Pnt(), gp_Pnt()

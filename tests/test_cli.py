@@ -249,16 +249,12 @@ def test_fixed_plane_holds_the_control_points_on_it(small, tmp_path):
 
 def _occ_distances(step_path: Path, points: np.ndarray) -> np.ndarray:
     """Distance of each point to the shape in a STEP file, by OCC (BRepExtrema)."""
+    from occ_reference import occ_read_step
     from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
     from OCP.BRepExtrema import BRepExtrema_DistShapeShape
     from OCP.gp import gp_Pnt
-    from OCP.IFSelect import IFSelect_ReturnStatus
-    from OCP.STEPControl import STEPControl_Reader
 
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(step_path)) == IFSelect_ReturnStatus.IFSelect_RetDone
-    reader.TransferRoots()
-    shape = reader.OneShape()
+    shape = occ_read_step(step_path)
     out = np.empty(len(points))
     for i, p in enumerate(points):
         ds = BRepExtrema_DistShapeShape(BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, p))).Vertex(), shape)

@@ -45,17 +45,13 @@ def run(tmp_path_factory):
 
 def _occ_face(path: Path):
     """(face, surface) of the only face of a STEP file, read by OCC's own STEP reader."""
+    from occ_reference import occ_read_step
     from OCP.BRep import BRep_Tool
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.STEPControl import STEPControl_Reader
     from OCP.TopAbs import TopAbs_FACE
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(path)) == IFSelect_RetDone
-    reader.TransferRoots()
-    shape = reader.OneShape()
+    shape = occ_read_step(path)
     explorer = TopExp_Explorer(shape, TopAbs_FACE)
     face = TopoDS.Face_s(explorer.Current())
     explorer.Next()

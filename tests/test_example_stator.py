@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from example_loader import load_example
+from occ_reference import occ_read_step
 from OCP.Bnd import Bnd_Box
 from OCP.BRep import BRep_Tool
 from OCP.BRepAdaptor import BRepAdaptor_Curve
@@ -35,8 +36,6 @@ from OCP.BRepExtrema import BRepExtrema_DistShapeShape
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeCylinder
 from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
 from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
-from OCP.IFSelect import IFSelect_ReturnStatus
-from OCP.STEPControl import STEPControl_Reader
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_SOLID
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopoDS import TopoDS
@@ -53,13 +52,6 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("stator")
     report, case, fns, b = module.main(out, quick=True, verbose=False)
     return module, report, case, fns, b, out
-
-
-def _read(path):
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(path)) == IFSelect_ReturnStatus.IFSelect_RetDone
-    reader.TransferRoots()
-    return reader.OneShape()
 
 
 def _faces(shape):
@@ -126,7 +118,7 @@ def test_holes_fixed_apart_and_inside_the_material(run):
     module, report, case, _, _, out = run
     points = np.asarray(report["holes"]["points"])
     assert np.linalg.norm(points[0] - points[1]) >= 60.0
-    solid = _read(out / "morphed.step")
+    solid = occ_read_step(out / "morphed.step")
     ex = TopExp_Explorer(solid, TopAbs_SOLID)
     body = TopoDS.Solid_s(ex.Current())
     for p, d in zip(points, np.asarray(report["holes"]["directions"])):
@@ -141,7 +133,7 @@ def test_holes_fixed_apart_and_inside_the_material(run):
 
 def test_hole_distance_matches_occ(run):
     module, report, case, fns, b, out = run
-    blade, _, _ = _split(_read(out / "morphed.step"))
+    blade, _, _ = _split(occ_read_step(out / "morphed.step"))
     assert len(blade) == 2
     untrimmed = [BRepBuilderAPI_MakeFace(BRep_Tool.Surface_s(f), 1e-9).Face() for f in blade]
     c = fns.constraints(b)
@@ -175,14 +167,14 @@ def test_step_is_valid(run):
     *_, out = run
     check = check_step(out / "morphed.step")
     assert check.valid and check.free_edges == 0 and check.counts["solids"] == 1
-    assert BRepCheck_Analyzer(_read(out / "morphed.step")).IsValid()
+    assert BRepCheck_Analyzer(occ_read_step(out / "morphed.step")).IsValid()
 
 
 def test_junction_on_hub_and_shroud_which_are_unchanged(run):
     module, report, _, _, _, out = run
     reference = module._make_stator().stator(module.SCALE).wrapped  # cadquery, not through jaxmorph
     _, ref_flow, _ = _split(reference)
-    blade, flow, junctions = _split(_read(out / "morphed.step"))
+    blade, flow, junctions = _split(occ_read_step(out / "morphed.step"))
     assert len(ref_flow) == len(flow) == 2 and len(junctions) == 4
     for edge in junctions:
         curve = BRepAdaptor_Curve(edge)
