@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax_checks import batched_lapack_calls
 from models import filleted_box, lofted_wing, wing_body
 from occ_reference import occ_curve_d0, occ_edge_deviations, occ_surface_d0
 
@@ -296,3 +297,12 @@ def test_ubend_faces_follow_their_edges(tmp_path):
     assert before >= 1e-3
     assert after.max_g0_relative <= 1e-12, after.summary()
     _export_checks(repaired, tmp_path / "ubend.step", diag)
+
+
+@pytest.mark.parametrize("model", ["wing_repair", "wing_repair_weighted"])
+def test_the_repair_makes_no_batched_lapack_call(request, model):
+    """Batched LAPACK kernels on the CPU can wait for each other forever (`jax_checks`)."""
+    repair = request.getfixturevalue(model)
+    text = eqx.filter_jit(lambda r, m: r(m)).lower(repair, repair.reference).as_text()
+    assert "lapack_dgetrf_ffi" in text  # the spreading's factorization is there, one face at a time
+    assert batched_lapack_calls(text) == []

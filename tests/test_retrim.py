@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from example_loader import load_example
+from jax_checks import batched_lapack_calls
 from occ_reference import occ_curve_d0, occ_surface_d0, occ_surface_d1
 from OCP.BRep import BRep_Tool
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Section
@@ -334,6 +335,13 @@ def test_error_when_the_deformable_faces_do_not_meet_at_a_junction_vertex(wing):
     with pytest.raises(Exception, match=r"vertex \d: the junction edges \[\d, \d\] end apart from each "
                                         r"other: the deformable faces do not meet along edge \d"):
         jax.block_until_ready(wing.call(wing.retrim, opened))
+
+
+def test_makes_no_batched_lapack_call(case):
+    """The Newton solves are plain array operations (`jax_checks`: batched LAPACK kernels on the
+    CPU can wait for each other forever)."""
+    text = case.call.lower(case.retrim, case.morphed(0)).as_text()
+    assert batched_lapack_calls(text) == []
 
 
 def test_construction_errors(wing):

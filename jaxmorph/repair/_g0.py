@@ -129,17 +129,34 @@ def _kernel_sum_jvp(primals, tangents):
     return out, tangent
 
 
+@jax.custom_batching.sequential_vmap
+def _inverse(A: Array) -> Array:
+    """``A^{-1}``, one matrix at a time under ``vmap``.
+
+    jaxlib's CPU LAPACK kernels split a *batched* factorization or triangular
+    solve over XLA's intra-op thread pool and wait for the pieces; with two
+    such kernels running at once (two face groups) the program can wait
+    forever.  Measured on the filleted box with ``lead``: 3 of 3 runs hung in
+    ``block_until_ready`` with every XLA thread idle, two of them inside a
+    batched ``getrf``.  One matrix per call keeps each kernel on its own
+    thread, and the inverse turns every later solve, including the tangents
+    of ``jax.jacfwd``, into a plain matrix product (which also transposes for
+    ``jax.vjp``).
+    """
+    return jsl.lu_solve(jsl.lu_factor(A), jnp.eye(A.shape[-1], dtype=A.dtype))
+
+
 @jax.custom_jvp
 def _spread_weights(XG: Array, sigma: Array, dG: Array, g_mask: Array) -> Array:
     """``A^{-1} dG`` with $A_{ij} = \\phi(|X_i - X_j|, \\sigma)$ on the Gamma points (identity on padding).
 
-    The tangent $A^{-1}(d\\,dG - dA\\,W)$ reuses the LU factors of A, and
+    The tangent $A^{-1}(d\\,dG - dA\\,W)$ reuses the inverse of A, and
     $dA\\,W$ is the forward rule of `_kernel_sum` (dense products for all
     tangents at once).  Measured on the U-bend's faces (54 x 54 systems,
     102 tangents, CPU time): the spreading's ``jax.jacfwd`` ~17 ms through
-    the kernel matrices' own derivatives, ~3 ms this way.
+    the kernel matrices' own derivatives, ~3 ms with the factors reused.
     """
-    return jsl.lu_solve(jsl.lu_factor(_spread_matrix(XG, sigma, g_mask)), dG)
+    return _inverse(_spread_matrix(XG, sigma, g_mask)) @ dG
 
 
 def _spread_matrix(XG, sigma, g_mask):
@@ -152,11 +169,11 @@ def _spread_matrix(XG, sigma, g_mask):
 def _spread_weights_jvp(primals, tangents):
     XG, sigma, dG, g_mask = primals
     dXG, dsigma, ddG, _ = tangents
-    lu = jsl.lu_factor(_spread_matrix(XG, sigma, g_mask))
-    W = jsl.lu_solve(lu, dG)
+    A_inv = _inverse(_spread_matrix(XG, sigma, g_mask))
+    W = A_inv @ dG
     # padding rows of A are constant; padding entries of W are exactly 0
     _, dAW = jax.jvp(lambda x, s: _kernel_sum(x, x, W, s), (XG, sigma), (dXG, dsigma))
-    return W, jsl.lu_solve(lu, ddG - dAW * g_mask[:, None])
+    return W, A_inv @ (ddG - dAW * g_mask[:, None])
 
 
 def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):

@@ -10,7 +10,7 @@ straight line $m_i \cdot (u, v) = c_i$ of surface a's parameter space (an
 iso-parametric line while marching along an edge, the straight p-curve of
 the neighbouring edge at an edge's end).  Newton's method runs a fixed
 number of steps on all points at once (a batched 4 x 4 solve with the exact
-Jacobian), from a starting point close to the solution (the reference
+Jacobian, `solve_small`), from a starting point close to the solution (the reference
 model's intersection).
 
 Derivatives come from the implicit function theorem, not from the Newton
@@ -36,7 +36,7 @@ from jaxtyping import Array, Float
 
 from ..nurbs import NurbsSurface, surface_derivatives_numpy
 
-__all__ = ["intersection_residual", "newton", "newton_host", "solve_on_lines"]
+__all__ = ["intersection_residual", "newton", "newton_host", "solve_on_lines", "solve_small"]
 
 
 def _first_derivatives(surface_a, surface_b, y):
@@ -68,6 +68,35 @@ def intersection_residual(y: Array, surface_a: NurbsSurface, surface_b: NurbsSur
     return r, jnp.concatenate([top, bottom], axis=1), 0.5 * (da[:, 0, 0] + db[:, 0, 0])
 
 
+def solve_small(a: Array, b: Array) -> Array:
+    """``a^{-1} b`` for a batch of small systems ``a`` ``(N, n, n)``, ``b`` ``(N, n)``.
+
+    Gaussian elimination with partial pivoting, unrolled over the static
+    ``n``: plain array operations, no LAPACK call.  jaxlib's CPU LAPACK
+    kernels split a batched solve over XLA's intra-op thread pool and wait
+    for the pieces, and two such kernels running at once can wait forever
+    (seen as a hang in ``block_until_ready``; see `jaxmorph.repair._g0`).
+    The pivots depend on ``a`` only, so the map is linear in ``b`` and
+    ``jax.vjp`` transposes it.  A singular system gives non-finite entries,
+    as ``jnp.linalg.solve`` does.
+    """
+    n = a.shape[-1]
+    rows = jnp.arange(n)
+    for k in range(n):
+        p = k + jnp.argmax(jnp.abs(a[:, k:, k]), axis=1)  # (N,)
+        perm = jnp.where(rows[None, :] == k, p[:, None],
+                         jnp.where(rows[None, :] == p[:, None], k, rows[None, :]))
+        a = jnp.take_along_axis(a, perm[:, :, None], axis=1)
+        b = jnp.take_along_axis(b, perm, axis=1)
+        f = jnp.where(rows[None, :] > k, a[:, :, k] / a[:, k:k + 1, k], 0.0)  # (N, n)
+        a = a - f[:, :, None] * a[:, None, k, :]
+        b = b - f * b[:, k:k + 1]
+    x = jnp.zeros_like(b)
+    for k in reversed(range(n)):
+        x = x.at[:, k].set((b[:, k] - jnp.sum(a[:, k, k + 1:] * x[:, k + 1:], axis=1)) / a[:, k, k])
+    return x
+
+
 def newton(surface_a: NurbsSurface, surface_b: NurbsSurface, m: Array, c: Array, y0: Array,
            steps: int) -> Array:
     """``steps`` Newton steps on all points from ``y0`` (no derivative rule: see `solve_on_lines`).
@@ -79,7 +108,7 @@ def newton(surface_a: NurbsSurface, surface_b: NurbsSurface, m: Array, c: Array,
 
     def body(_, y):
         r, jac, _ = intersection_residual(y, surface_a, surface_b, m, c)
-        step = jnp.linalg.solve(jac, r[..., None])[..., 0]
+        step = solve_small(jac, r)
         ok = jnp.all(jnp.isfinite(step), axis=-1, keepdims=True)  # singular: stay (reported later)
         return y - jnp.where(ok, step, 0.0)
 
@@ -153,7 +182,7 @@ def _solve_on_lines_jvp(steps, primals, tangents):
     _, (dxa, dxb) = jax.jvp(at_solution, (surface_a, surface_b), (d_a, d_b))
     dline = dm[:, 0] * y[:, 0] + dm[:, 1] * y[:, 1] - dc
     dr = jnp.concatenate([dxa - dxb, dline[:, None]], axis=1)
-    dy = -jnp.linalg.solve(jac, dr[..., None])[..., 0]
+    dy = -solve_small(jac, dr)
     # d(S_a(u, v)) = dS_a + S_u du + S_v dv (and S_b alike; jac holds S_u, S_v, -S_s, -S_t)
     dpa = dxa + jac[:, :3, 0] * dy[:, :1] + jac[:, :3, 1] * dy[:, 1:2]
     dpb = dxb - jac[:, :3, 2] * dy[:, 2:3] - jac[:, :3, 3] * dy[:, 3:4]
