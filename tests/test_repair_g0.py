@@ -74,6 +74,19 @@ def test_gaps_close_to_round_off_and_the_export_is_valid(wing, wing_repair, tmp_
     assert check.max_edge_tolerance <= 1e-7 * diag
 
 
+def _check_jacfwd(points, b0, atol, h: float = 1e-6):
+    """``jax.jacfwd(points)`` at ``b0`` against central differences (step ``h``), column by
+    column within ``atol(fd_column)``; the Jacobian must not vanish."""
+    jac = np.asarray(jax.jit(jax.jacfwd(points))(b0))
+    f = jax.jit(points)
+    for k in range(b0.size):
+        e = np.zeros(b0.size)
+        e[k] = h
+        fd = (np.asarray(f(b0 + e)) - np.asarray(f(b0 - e))) / (2 * h)
+        np.testing.assert_allclose(jac[:, k], fd, atol=atol(fd))
+    assert np.abs(jac).max() > 1e-3
+
+
 def test_zero_morph_changes_nothing(wing, wing_repair):
     ref = wing_repair.reference
     lo, hi = (np.asarray(a) for a in ref.bounding_box())
@@ -108,16 +121,7 @@ def test_jacobian_matches_central_differences(request, gamma):
         return jnp.concatenate([out.faces[0].surface.control_points.reshape(-1),
                                 out.faces[1].surface.control_points.reshape(-1)])
 
-    b0 = jnp.array([0.3, -0.2, 0.5, 0.4])
-    jac = np.asarray(jax.jit(jax.jacfwd(points))(b0))
-    f = jax.jit(points)
-    h = 1e-6
-    for k in range(4):
-        e = np.zeros(4)
-        e[k] = h
-        fd = (np.asarray(f(b0 + e)) - np.asarray(f(b0 - e))) / (2 * h)
-        np.testing.assert_allclose(jac[:, k], fd, atol=1e-7)
-    assert np.abs(jac).max() > 1e-3
+    _check_jacfwd(points, jnp.array([0.3, -0.2, 0.5, 0.4]), lambda fd: 1e-7)
 
 
 @pytest.fixture(scope="module")
@@ -227,6 +231,23 @@ def _export_checks(brep, path, diag):
     return check
 
 
+def _acceptance(label, moved, repaired, diag):
+    """Issue 5's G0 acceptance on ``repaired``: the morph opened >= 1e-3 of the diagonal, every
+    shared edge is within 1e-7 at 10x the test points and by OCC evaluation, and no correction
+    is more than 5x the largest gap (no blow-up outside the trimming loops)."""
+    before, after, dense = _side_gaps(moved), _side_gaps(repaired), _dense(repaired)
+    correction = max(float(np.abs(np.asarray(r.surface.control_points)
+                                  - np.asarray(m.surface.control_points)).max())
+                     for r, m in zip(repaired.faces, moved.faces))
+    print(f"\n{label}: gap {max(before.values()) / diag:.2e} -> {dense.max_g0_relative:.2e} (10x "
+          f"test points; OCC evaluation {max(after.values()) / diag:.2e}) of the diagonal; "
+          f"largest correction {correction / max(before.values()):.2f} x the largest gap")
+    assert max(before.values()) >= 1e-3 * diag
+    assert dense.max_g0_relative <= 1e-7, dense.summary()
+    assert max(after.values()) <= 1e-7 * diag
+    assert correction <= 5.0 * max(before.values())
+
+
 def test_planar_caps_and_strip_follow_a_morphed_skin(tmp_path):
     """Every face of the lofted wing deformable; the morph moves only the skin and the strip, so
     the planar root face and tip cap (trimmed by the section curves, refined by the policy) must
@@ -245,20 +266,9 @@ def test_planar_caps_and_strip_follow_a_morphed_skin(tmp_path):
     morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 0.6 * diag)])
     d = rng.uniform(-1.0, 1.0, size=handles.shape) * 0.005 * diag
     moved = jm.morph_brep(ref, morph, [jnp.asarray(d)], deformable=[0, 1])
-    before = _side_gaps(moved)
     repaired = _call(repair, moved)
-    after, dense = _side_gaps(repaired), _dense(repaired)
-    correction = max(float(np.abs(np.asarray(repaired.faces[f].surface.control_points)
-                                  - np.asarray(moved.faces[f].surface.control_points)).max())
-                     for f in range(4))
-    print(f"\nlofted wing, skin morphed, caps {[(f, r.control_points[1]) for f, r in caps.items()]} "
-          f"control points: gap {max(before.values()) / diag:.2e} -> {dense.max_g0_relative:.2e} "
-          f"(10x test points; OCC evaluation {max(after.values()) / diag:.2e}) of the diagonal; "
-          f"largest correction {correction / max(before.values()):.2f} x the largest gap")
-    assert max(before.values()) >= 1e-3 * diag
-    assert dense.max_g0_relative <= 1e-7, dense.summary()
-    assert max(after.values()) <= 1e-7 * diag
-    assert correction <= 5.0 * max(before.values())  # no blow-up outside the trimming loops
+    _acceptance(f"lofted wing, skin morphed, caps {[(f, r.control_points[1]) for f, r in caps.items()]} "
+                "control points", moved, repaired, diag)
     check = _export_checks(repaired, tmp_path / "wing.step", diag)
     assert check.free_edges == 0
 
@@ -299,9 +309,64 @@ def test_ubend_faces_follow_their_edges(tmp_path):
     _export_checks(repaired, tmp_path / "ubend.step", diag)
 
 
-@pytest.mark.parametrize("model", ["wing_repair", "wing_repair_weighted"])
+@pytest.fixture(scope="module")
+def box_lead_repair():
+    return jm.G0Repair(brep_from_occ(filleted_box().wrapped, name="filleted box"), lead=[1, 4])
+
+
+def test_lead_faces_close_the_filleted_box_at_its_tangent_corners(box_lead_repair, tmp_path):
+    """The top and bottom of the filleted box (trimming loops with tangent corners, where no face
+    correction reaches 1e-7) lead the edges they share with the untrimmed sides and fillets."""
+    repair = box_lead_repair
+    assert repair.lead.faces == (1, 4) and len(repair.lead.edges) == 16  # 8 lines, 8 arcs
+    ref = repair.reference
+    diag = float(ref.diagonal())
+    assert jm.continuity(ref).max_g0_relative <= 1e-13  # the refinement is exact
+    lo, hi = (np.asarray(a) for a in ref.bounding_box())
+    rng = np.random.default_rng(0)
+    handles = lo + (hi - lo) * rng.uniform(size=(6, 3))
+    morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 0.6 * diag)])
+    space = jm.DesignSpace(morph, [jm.Dof(0, k, "z", 0.06 * diag) for k in (0, 1)])
+    d = rng.uniform(-1.0, 1.0, size=handles.shape) * 0.06 * diag
+
+    @eqx.filter_jit
+    def run(repair, b):
+        disp = [jnp.asarray(d) + space.displacements(b)[0]]
+        moved = jm.morph_brep(repair.reference, morph, disp)
+        return moved, repair(moved)
+
+    moved, repaired = run(repair, jnp.zeros(2))
+    _acceptance("filleted box, top and bottom leading", moved, repaired, diag)
+    for f in (1, 4):  # the lead faces keep their morphed surfaces, up to the edge fits' errors
+        assert np.abs(np.asarray(repaired.faces[f].surface.control_points)
+                      - np.asarray(moved.faces[f].surface.control_points)).max() <= 1e-7 * diag
+    # a zero morph changes nothing; the repaired points are differentiable
+    out = eqx.filter_jit(lambda r, m: r(m))(repair, ref)
+    for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(out)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+    def points(b):
+        moved = jm.morph_brep(ref, morph, [jnp.asarray(d) + space.displacements(b)[0]])
+        return jnp.concatenate([f.surface.control_points.reshape(-1) for f in repair(moved).faces])
+
+    _check_jacfwd(points, jnp.array([0.3, -0.4]), lambda fd: 1e-7 * np.abs(fd).max())
+    check = _export_checks(repaired, tmp_path / "box.step", diag)
+    assert check.free_edges == 0
+
+
+def test_lead_argument_errors():
+    box = brep_from_occ(filleted_box().wrapped, name="filleted box")
+    with pytest.raises(ValueError, match=r"lead: faces \[1\] are not deformable"):
+        jm.G0Repair(box, deformable=[0, 2], lead=[1])
+    # a side plane shares its top edge with the trimmed top: the top cannot follow a refit edge
+    with pytest.raises(ValueError, match="lead: edge .* of lead face 0 is not an affine iso-line"):
+        jm.G0Repair(box, lead=[0])
+
+
+@pytest.mark.parametrize("model", ["box_lead_repair", "wing_repair", "wing_repair_weighted"])
 def test_the_repair_makes_no_batched_lapack_call(request, model):
-    """Batched LAPACK kernels on the CPU can wait for each other forever (`jax_checks`)."""
+    """Batched LAPACK kernels on the CPU can wait for each other forever (`jax_checks`): before the
+    spreading solved one face at a time, the box's two face groups hung 3 runs out of 3."""
     repair = request.getfixturevalue(model)
     text = eqx.filter_jit(lambda r, m: r(m)).lower(repair, repair.reference).as_text()
     assert "lapack_dgetrf_ffi" in text  # the spreading's factorization is there, one face at a time

@@ -57,6 +57,7 @@ from jaxtyping import Array, Float, Int
 from ..brep import BRep
 from ..nurbs import NurbsSurface
 from ..rbf import kernel_function
+from ._lead import Lead, refine_for_lead
 from ._setup import (
     GAMMA_MODES,
     RCOND,
@@ -298,6 +299,19 @@ class G0Repair(eqx.Module):
         per_span, n_arc: test-point density (see ``edge_test_parameters``).
         per_cell: test points per knot cell of the face crossed by a p-curve.
         newton_steps: Gauss-Newton steps refining the p-curve parameters.
+        lead: trimmed faces that lead the edges they share with untrimmed
+            faces (face numbers or a predicate; None: none), for trimming
+            loops with tangent corners such as a filleted box's top (see
+            `jaxmorph.repair._lead`): the edge becomes the least-squares fit
+            of the morphed lead face along its p-curve and the untrimmed
+            neighbour follows it.  The reference is refined for it (lead
+            edges and neighbours to cubic with ``lead_edge_spans`` spans
+            along the edge plus the lead face's knot-line crossings, lead
+            faces to bicubic with ``lead_face_spans``), and those faces are
+            not refined further by the policy.  On the filleted box (top and
+            bottom leading) a morph opening 1.1e-3 of the diagonal is closed
+            to about 1e-9; without ``lead`` the faces stall near 1e-5.
+        lead_edge_spans, lead_face_spans: that refinement.
         rcond: relative singular-value cutoff of the pseudo-inverse; None:
             1e-6 with ``gamma="weighted"`` (the extra, weakly weighted
             points make near-singular directions: with 1e-10 the wing-body's
@@ -328,6 +342,7 @@ class G0Repair(eqx.Module):
         report: one `FaceRefinement` per refinable deformable face that has
             shared edges (faces with a junction edge are not refined).
         gamma, rcond: the Gamma mode and pseudo-inverse cutoff used.
+        lead: the lead step (`Lead`), or None.
         faces: the faces repaired.
         edges: the edges repaired (junction edges excluded).
         junction_edges: the edges left to re-trimming (empty without ``fixed``).
@@ -387,12 +402,14 @@ class G0Repair(eqx.Module):
     tolerance: float = eqx.field(static=True)
     gamma: str = eqx.field(static=True)
     rcond: float = eqx.field(static=True)
+    lead: Lead | None
 
     def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *, fixed=None,
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
-                 newton_steps: int = 3, rcond: float | None = None, gamma: str = "mean"):
+                 newton_steps: int = 3, rcond: float | None = None, gamma: str = "mean",
+                 lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
@@ -419,6 +436,20 @@ class G0Repair(eqx.Module):
             if not junctions:
                 raise ValueError("fixed: no edge joins a fixed face to a deformable face")
         shared = set(reference.shared_edges()) - set(junctions)
+        lead_faces: tuple[int, ...] = ()
+        no_refine: set[int] = set()
+        if lead is not None:
+            lead_faces = select_deformable(reference, lead)
+            if not lead_faces:
+                raise ValueError("lead: no face selected (None: no lead faces)")
+            if set(lead_faces) - set(chosen):
+                raise ValueError(f"lead: faces {sorted(set(lead_faces) - set(chosen))} are not deformable")
+            if lead_edge_spans < 1 or lead_face_spans < 1:
+                raise ValueError(f"lead_edge_spans and lead_face_spans must be >= 1, got "
+                                 f"{lead_edge_spans}, {lead_face_spans}")
+            reference, neighbours = refine_for_lead(reference, lead_faces, shared, set(junctions),
+                                                    lead_edge_spans, lead_face_spans)
+            no_refine = set(lead_faces) | set(neighbours)
 
         def uses(f, which):
             return {co.edge for loop in reference.faces[f].loops for co in loop.coedges
@@ -440,7 +471,7 @@ class G0Repair(eqx.Module):
         surfaces = list(f.surface for f in reference.faces)
         report = []
         for f in faces:
-            if refine and not at_junction[f]:
+            if refine and not at_junction[f] and f not in no_refine:
                 s, rep = refine_face(reference, f, reduction=tolerance / gap_scale,
                                      min_degree=min_degree, max_rounds=max_rounds,
                                      max_control_points=max_control_points,
@@ -483,6 +514,7 @@ class G0Repair(eqx.Module):
                     [problems[k] for k in group], all_q.shape[0])
             for group in _groups(problems, [surfaces[f] for f in faces]))
         self.reference = refined
+        self.lead = Lead(refined, lead_faces, shared, set(junctions)) if lead_faces else None
         self.faces = faces
         self.edges = edges
         self.junction_edges = junctions
@@ -515,6 +547,8 @@ class G0Repair(eqx.Module):
     def __call__(self, brep: BRep) -> BRep:
         """The repaired B-Rep (``brep``: a morphed copy of ``self.reference``)."""
         self._check(brep)
+        if self.lead is not None:
+            brep = self.lead(brep)
         if not self.faces:
             return brep
         dQ = self._edge_points(brep) - self.Q_ref
@@ -534,6 +568,8 @@ class G0Repair(eqx.Module):
         """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points (in the order of
         ``faces``), minus the reference's own (displacement form, as the repair sees it)."""
         self._check(brep)
+        if self.lead is not None:
+            brep = self.lead(brep)
         dQ = self._edge_points(brep) - self.Q_ref
 
         def one(dP, r_idx, r_val, e_idx, e_val):
