@@ -165,6 +165,10 @@ def _broken(small, tmp_path, old: str, new: str) -> tuple[Path, str]:
     ('direction = "z"', 'direction = "up"', "dofs[0].direction", 'direction = "up"', "must be one of"),
     ('deformable = "all"', 'deformable = "all"\ng0_gamma = "all"', "model.g0_gamma", "g0_gamma =",
      "must be one of"),
+    ('repair = "none"', 'repair = "none"\ng0_lead = [1]', "model.g0_lead", "g0_lead =", "need a repair"),
+    ('deformable = "all"\nrepair = "none"', 'deformable = [0, 1]\nrepair = "g0"\ng0_lead = [1, 2]',
+     "model.g0_lead", "g0_lead =", "faces [2] are not deformable"),
+    ('repair = "none"', 'repair = "g0"\ng0_lead = [1, 99]', "model.g0_lead[1]", "g0_lead =", "out of range"),
     # a design vector of the wrong length, and one outside its bounds
     ("b = [1.0, -0.5]", "b = [1.0]", "design.b", "b =", "2 design variables"),
     ("b = [1.0, -0.5]", "b = [1.0, -5.0]", "design.b", "b =", "outside"),
@@ -226,6 +230,25 @@ def test_g0_gamma_reaches_the_repair(small, tmp_path):
     case = load_case(path)
     assert case.g0_gamma == "weighted"
     assert _build(case, None, cache=False).g0.gamma == "weighted"
+
+
+def test_g0_lead_reaches_the_repair(tmp_path):
+    """``model.g0_lead`` becomes `G0Repair`'s ``lead`` (the filleted box's trimmed top and bottom)."""
+    from models import filleted_box
+
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.cli._run import _build
+    from jaxmorph.io import brep_from_occ, write_step
+
+    write_step(brep_from_occ(filleted_box().wrapped, name="filleted box"), tmp_path / "box.step")
+    grid = SMALL_CASE.index("[grid]")
+    text = SMALL_CASE[:grid] + SMALL_CASE[SMALL_CASE.index("[outputs]"):]
+    text = text.replace('step = "wing.step"', 'step = "box.step"')
+    text = text.replace('repair = "none"', 'repair = "g0"\ng0_lead = [1, 4]')
+    (tmp_path / "case.toml").write_text(text)
+    case = load_case(tmp_path / "case.toml")
+    assert case.g0_lead == (1, 4)
+    assert _build(case, None, cache=False).g0.lead.faces == (1, 4)
 
 
 def test_fixed_plane_holds_the_control_points_on_it(small, tmp_path):

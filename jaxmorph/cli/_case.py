@@ -74,7 +74,7 @@ _G0_GAMMAS = ("mean", "weighted")
 _AXES = ("x", "y", "z")
 _CYLINDRICAL = ("radial", "azimuthal", "axial")
 _SECTIONS = {
-    "model": {"step", "fixed", "deformable", "repair", "g0_gamma"},
+    "model": {"step", "fixed", "deformable", "repair", "g0_gamma", "g0_lead"},
     "steps": {"kernel", "sigma", "handles", "fixed", "fixed_plane", "degree"},
     "dofs": {"name", "step", "handles", "direction", "scale", "lower", "upper", "axis_point",
              "axis_direction", "measure"},
@@ -184,8 +184,8 @@ class Case:
         brep: the reference model read from ``model.step``.
         steps, dofs, dof_names, b: the morph steps (`jaxmorph.MorphStep`), the
             design variables (`jaxmorph.Dof`), their names and the design vector.
-        fixed, deformable, repair, g0_gamma: the model settings (face numbers, "g0",
-            `jaxmorph.G0Repair`'s ``gamma`` ...).
+        fixed, deformable, repair, g0_gamma, g0_lead: the model settings (face
+            numbers, "g0", `jaxmorph.G0Repair`'s ``gamma`` and ``lead`` ...).
         surface, marker, volume, volume_marker, cache: grid files (Paths or None).
         outputs: output name -> Path (``dir``, ``step``, ``surface_grid``, ...).
         check: the ``[check]`` settings.
@@ -200,6 +200,7 @@ class Case:
     deformable: tuple[int, ...] = ()
     repair: str = "g0"
     g0_gamma: str = "mean"
+    g0_lead: tuple[int, ...] = ()
     steps: list = field(default_factory=list)
     dofs: list = field(default_factory=list)
     dof_names: list = field(default_factory=list)
@@ -359,6 +360,12 @@ def load_case(path, *, out_dir=None) -> Case:
     case.g0_gamma = case.get(model, "model", "g0_gamma", "str", "mean").lower()
     if case.g0_gamma not in _G0_GAMMAS:
         raise case.error("model.g0_gamma", f"must be one of {list(_G0_GAMMAS)}, got {model['g0_gamma']!r}")
+    case.g0_lead = tuple(_faces(case, model, "g0_lead", n_faces, []))
+    if case.g0_lead and case.repair == "none":
+        raise case.error("model.g0_lead", 'lead faces need a repair (model.repair is "none")')
+    not_deformable = sorted(set(case.g0_lead) - set(case.deformable))
+    if not_deformable:
+        raise case.error("model.g0_lead", f"faces {not_deformable} are not deformable")
 
     # [[steps]]
     steps = data.get("steps")

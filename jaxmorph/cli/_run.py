@@ -138,8 +138,12 @@ def _build(case: Case, grids: Grids | None, cache: bool):
             kwargs["grid_options"] = {"cache": case.cache}
         if grids.volume is not None:
             kwargs["volume"] = jm.VolumeDeformer(grids.volume.points, grids.wall)
-    if case.repair != "none" and case.g0_gamma != "mean":
-        kwargs["g0_options"] = {"gamma": case.g0_gamma}
+    if case.repair != "none":
+        g0 = {"gamma": case.g0_gamma} if case.g0_gamma != "mean" else {}
+        if case.g0_lead:
+            g0["lead"] = list(case.g0_lead)
+        if g0:
+            kwargs["g0_options"] = g0
     try:
         return jm.Parameterization(case.brep, space, deformable=list(case.deformable),
                                    repair=None if case.repair == "none" else case.repair,
