@@ -71,30 +71,44 @@ def intersection_residual(y: Array, surface_a: NurbsSurface, surface_b: NurbsSur
 def solve_small(a: Array, b: Array) -> Array:
     """``a^{-1} b`` for a batch of small systems ``a`` ``(N, n, n)``, ``b`` ``(N, n)``.
 
-    Gaussian elimination with partial pivoting, unrolled over the static
-    ``n``: plain array operations, no LAPACK call.  jaxlib's CPU LAPACK
-    kernels split a batched solve over XLA's intra-op thread pool and wait
-    for the pieces, and two such kernels running at once can wait forever
-    (seen as a hang in ``block_until_ready``; see `jaxmorph.repair._g0`).
-    The pivots depend on ``a`` only, so the map is linear in ``b`` and
-    ``jax.vjp`` transposes it.  A singular system gives non-finite entries,
-    as ``jnp.linalg.solve`` does.
+    Gaussian elimination with partial pivoting in plain array operations, no
+    LAPACK call: jaxlib's CPU LAPACK kernels split a batched solve over
+    XLA's intra-op thread pool and wait for the pieces, and two such kernels
+    running at once can wait forever (seen as a hang in
+    ``block_until_ready``; see `jaxmorph.repair._g0`).  The elimination and
+    the back substitution are loops (``lax.fori_loop``) whose row swaps are
+    one-hot products, which compiles faster than unrolled steps with gathers:
+    the stator's re-trimming program took 15.5 s to compile this way, 19.4 s
+    unrolled, and 13.1 s with the batched LAPACK solve (one run each, same
+    machine).  The pivots depend on ``a`` only, so the map
+    is linear in ``b`` and ``jax.vjp`` transposes it.  A singular system
+    gives non-finite entries, as ``jnp.linalg.solve`` does.
     """
     n = a.shape[-1]
     rows = jnp.arange(n)
-    for k in range(n):
-        p = k + jnp.argmax(jnp.abs(a[:, k:, k]), axis=1)  # (N,)
-        perm = jnp.where(rows[None, :] == k, p[:, None],
-                         jnp.where(rows[None, :] == p[:, None], k, rows[None, :]))
-        a = jnp.take_along_axis(a, perm[:, :, None], axis=1)
-        b = jnp.take_along_axis(b, perm, axis=1)
-        f = jnp.where(rows[None, :] > k, a[:, :, k] / a[:, k:k + 1, k], 0.0)  # (N, n)
-        a = a - f[:, :, None] * a[:, None, k, :]
-        b = b - f * b[:, k:k + 1]
-    x = jnp.zeros_like(b)
-    for k in reversed(range(n)):
-        x = x.at[:, k].set((b[:, k] - jnp.sum(a[:, k, k + 1:] * x[:, k + 1:], axis=1)) / a[:, k, k])
-    return x
+    eye = jnp.eye(n, dtype=a.dtype)
+
+    def eliminate(k, ab):
+        a, b = ab
+        column = jnp.abs(a[:, :, k])
+        p = jnp.argmax(jnp.where(rows[None, :] >= k, column, -1.0), axis=1)  # (N,)
+        ek, ep = eye[k][None, :], jax.nn.one_hot(p, n, dtype=a.dtype)  # (1, n), (N, n)
+        swap = eye[None] - ek[:, :, None] * ek[:, None, :] - ep[:, :, None] * ep[:, None, :] \
+            + ek[:, :, None] * ep[:, None, :] + ep[:, :, None] * ek[:, None, :]
+        a = swap @ a
+        b = jnp.einsum("nij,nj->ni", swap, b)
+        pivot_row = a[:, k, :]  # (N, n)
+        f = jnp.where(rows[None, :] > k, a[:, :, k] / pivot_row[:, k, None], 0.0)
+        return a - f[:, :, None] * pivot_row[:, None, :], b - f * b[:, k, None]
+
+    a, b = lax.fori_loop(0, n, eliminate, (a, b))
+
+    def substitute(i, x):
+        k = n - 1 - i
+        rest = jnp.sum(jnp.where(rows[None, :] > k, a[:, k, :] * x, 0.0), axis=1)
+        return x.at[:, k].set((b[:, k] - rest) / a[:, k, k])
+
+    return lax.fori_loop(0, n, substitute, jnp.zeros_like(b))
 
 
 def newton(surface_a: NurbsSurface, surface_b: NurbsSurface, m: Array, c: Array, y0: Array,
