@@ -12,6 +12,7 @@ from jaxmorph.nurbs import (
     KnotVector,
     elevate_curve,
     elevate_surface,
+    refine_curve,
     refine_surface,
     refinement_matrix,
 )
@@ -79,3 +80,17 @@ def test_refinement_with_new_knots_and_degree_keeps_the_surface():
     fewer = KnotVector(tuple(knots[:5] + knots[6:]), 3, len(knots) - 5)  # a knot dropped
     with pytest.raises(ValueError, match="does not contain"):
         refinement_matrix(new_u, fewer)
+
+
+def test_refinement_with_new_knots_and_degree_keeps_the_curve():
+    rng = np.random.default_rng(6)
+    curve = random_curve(rng, 2, rational=True)
+    t0, t1 = curve.domain
+    values, mults = curve.knot_vector.distinct()
+    knots = sorted([k for k, m in zip(values, mults) for _ in range(m + 1)]
+                   + [t0 + 0.37 * (t1 - t0), t0 + 0.8 * (t1 - t0)])
+    refined = refine_curve(curve, KnotVector(tuple(knots), 3, len(knots) - 4))
+    assert refined.degree == 3 and refined.control_points.shape[0] == len(knots) - 4
+    t = np.linspace(t0, t1, 1001)
+    diag = bbox_diagonal(curve.control_points)
+    assert np.abs(refined.evaluate(t) - occ_curve_d0(curve_to_occ(curve), t)).max() <= 1e-13 * diag

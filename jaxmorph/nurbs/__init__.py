@@ -8,6 +8,7 @@ from ._curve import NurbsCurve as NurbsCurve
 from ._elevate import elevate_curve as elevate_curve
 from ._elevate import elevate_surface as elevate_surface
 from ._elevate import elevated_knot_vector as elevated_knot_vector
+from ._elevate import refine_curve as refine_curve
 from ._elevate import refine_surface as refine_surface
 from ._elevate import refinement_matrix as refinement_matrix
 from ._fit import CurveFit as CurveFit
@@ -39,6 +40,7 @@ __all__ = [
     "fit_curve",
     "local_basis_derivatives_numpy",
     "local_basis_numpy",
+    "refine_curve",
     "refine_surface",
     "refinement_matrix",
     "surface_derivatives_numpy",

@@ -29,6 +29,7 @@ __all__ = [
     "elevate_curve",
     "elevate_surface",
     "elevated_knot_vector",
+    "refine_curve",
     "refine_surface",
     "refinement_matrix",
 ]
@@ -99,8 +100,17 @@ def elevate_curve(curve: NurbsCurve, times: int = 1) -> NurbsCurve:
     curve = curve.clamped()
     if times == 0:
         return curve
-    kv = elevated_knot_vector(curve.knot_vector, times)
-    return curve._apply(kv, refinement_matrix(curve.knot_vector, kv))
+    return refine_curve(curve, elevated_knot_vector(curve.knot_vector, times))
+
+
+def refine_curve(curve: NurbsCurve, knot_vector: KnotVector) -> NurbsCurve:
+    """An equal curve on a finer knot vector (higher degree and/or more knots).
+
+    The new knot vector must span a space containing the old one on the same
+    domain (ValueError otherwise).
+    """
+    curve = curve.clamped()
+    return curve._apply(knot_vector, refinement_matrix(curve.knot_vector, knot_vector))
 
 
 def refine_surface(surface: NurbsSurface, knot_vector_u: KnotVector,

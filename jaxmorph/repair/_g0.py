@@ -139,8 +139,8 @@ def _inverse(A: Array) -> Array:
     such kernels running at once (two face groups) the program can wait
     forever.  Measured on the filleted box with ``lead``: 3 of 3 runs hung in
     ``block_until_ready`` with every XLA thread idle, two of them inside a
-    batched ``getrf``.  One matrix per call keeps each kernel on its own
-    thread, and the inverse turns every later solve, including the tangents
+    batched ``getrf``.  With one matrix per call each kernel runs on its
+    calling thread, and the inverse turns every later solve, including the tangents
     of ``jax.jacfwd``, into a plain matrix product (which also transposes for
     ``jax.vjp``).
     """
@@ -155,7 +155,8 @@ def _spread_weights(XG: Array, sigma: Array, dG: Array, g_mask: Array) -> Array:
     $dA\\,W$ is the forward rule of `_kernel_sum` (dense products for all
     tangents at once).  Measured on the U-bend's faces (54 x 54 systems,
     102 tangents, CPU time): the spreading's ``jax.jacfwd`` ~17 ms through
-    the kernel matrices' own derivatives, ~3 ms with the factors reused.
+    the kernel matrices' own derivatives, ~3 ms reusing the factorization (measured
+    with LU factors, before they became the inverse).
     """
     return _inverse(_spread_matrix(XG, sigma, g_mask)) @ dG
 

@@ -92,9 +92,8 @@ def solve_small(a: Array, b: Array) -> Array:
         a, b = ab
         column = jnp.abs(a[:, :, k])
         p = jnp.argmax(jnp.where(rows[None, :] >= k, column, -1.0), axis=1)  # (N,)
-        ek, ep = eye[k][None, :], jax.nn.one_hot(p, n, dtype=a.dtype)  # (1, n), (N, n)
-        swap = eye[None] - ek[:, :, None] * ek[:, None, :] - ep[:, :, None] * ep[:, None, :] \
-            + ek[:, :, None] * ep[:, None, :] + ep[:, :, None] * ek[:, None, :]
+        d = eye[k][None, :] - jax.nn.one_hot(p, n, dtype=a.dtype)  # e_k - e_p, (N, n)
+        swap = eye[None] - d[:, :, None] * d[:, None, :]  # swaps rows k and p (I when p == k)
         a = swap @ a
         b = jnp.einsum("nij,nj->ni", swap, b)
         pivot_row = a[:, k, :]  # (N, n)

@@ -42,8 +42,11 @@ import equinox as eqx
 import numpy as np
 
 from ..brep import BRep
-from ..nurbs import KnotVector, NurbsCurve, elevated_knot_vector, refine_surface, refinement_matrix
+from ..nurbs import KnotVector, elevated_knot_vector, refine_curve, refine_surface
 from ._basis import apply_rows, curve_rows, surface_rows
+from ._setup import _insert_values
+
+_MIN_GAP = 1e-6  # knots closer than this (of the domain) to one already there are not added
 
 __all__ = ["Lead", "LeadEdge", "LeadFollower", "lead_plan", "refine_for_lead"]
 
@@ -68,22 +71,10 @@ class LeadFollower:
 
 
 def _uniform(kv: KnotVector, spans: int, degree: int = 3) -> KnotVector:
-    """``kv`` elevated to ``degree`` with ``spans`` uniform spans' knots added."""
+    """``kv`` elevated to ``degree`` with the knots of ``spans`` uniform spans added."""
     kv = elevated_knot_vector(kv, max(0, degree - kv.degree))
     lo, hi = kv.domain
-    add = tuple(lo + (hi - lo) * k / spans for k in range(1, spans))
-    return KnotVector(tuple(sorted(kv.knots + add)), kv.degree, kv.n + len(add))
-
-
-def _refine_curve(curve: NurbsCurve, kv: KnotVector) -> NurbsCurve:
-    c = curve.clamped()
-    M = refinement_matrix(c.knot_vector, kv)
-    pts = np.asarray(c.control_points)
-    if not c.is_rational:
-        return NurbsCurve(M @ pts, kv.knots, kv.degree)
-    w = np.asarray(c.weights)
-    wn = M @ w
-    return NurbsCurve((M @ (pts * w[:, None])) / wn[:, None], kv.knots, kv.degree, wn)
+    return _insert_values(kv, [lo + (hi - lo) * k / spans for k in range(1, spans)], _MIN_GAP)
 
 
 def _lead_edges(brep: BRep, lead: tuple[int, ...], shared: set[int], junctions: set[int]):
@@ -161,37 +152,24 @@ def refine_for_lead(brep: BRep, lead: tuple[int, ...], shared: set[int], junctio
                     x.append((ti - lo) / (hi - lo))
         groups.setdefault((g, k), []).extend(1.0 - v if flipped else v for v in x)
 
-    def merged(values, existing):
-        out = []
-        for v in sorted(values):
-            if 1e-6 < v < 1 - 1e-6 and all(abs(v - w) > 1e-6 for w in list(existing) + out):
-                out.append(v)
-        return out
-
-    new_s = {}
+    new_s = {}  # (neighbour, direction): the knots added, as fractions of the side
     for (g, k), values in groups.items():
         s = surfaces[g].clamped()
-        kv = elevated_knot_vector((s.knot_vector_u, s.knot_vector_v)[k],
-                                  max(0, 3 - (s.degree_u, s.degree_v)[k]))
-        a, b = kv.domain
-        new_s[g, k] = merged(values, [(w - a) / (b - a) for w in set(kv.knots)])
-    for (g, k), add in new_s.items():
-        s = surfaces[g].clamped()
         kvs = [s.knot_vector_u, s.knot_vector_v]
-        kv = elevated_knot_vector(kvs[k], max(0, 3 - kvs[k].degree))
-        a, b = kv.domain
-        kvs[k] = KnotVector(tuple(sorted(kv.knots + tuple(a + v * (b - a) for v in add))), kv.degree,
-                            kv.n + len(add))
+        old = elevated_knot_vector(kvs[k], max(0, 3 - kvs[k].degree))
+        a, b = old.domain
+        kvs[k] = _insert_values(old, [a + v * (b - a) for v in values], _MIN_GAP)
+        new_s[g, k] = [(x - a) / (b - a) for x in sorted(set(kvs[k].knots) - set(old.knots))]
         surfaces[g] = refine_surface(s, *kvs)
     edges = list(brep.edges)
     for e, (_f, g, k, flipped) in led.items():
         c = edges[e].curve.clamped()
         kv = elevated_knot_vector(c.knot_vector, max(0, 3 - c.degree))
         lo, hi = brep.edges[e].range
-        add = tuple(lo + (1.0 - v if flipped else v) * (hi - lo) for v in new_s[g, k])
-        kv = KnotVector(tuple(sorted(kv.knots + add)), kv.degree, kv.n + len(add))
-        edges[e] = eqx.tree_at(lambda x: x.curve, edges[e], _refine_curve(c, kv))
-    directions = {g for g, _k in new_s}
+        kv = _insert_values(kv, [lo + (1.0 - v if flipped else v) * (hi - lo) for v in new_s[g, k]],
+                            _MIN_GAP)
+        edges[e] = eqx.tree_at(lambda x: x.curve, edges[e], refine_curve(c, kv))
+    neighbours = {g for g, _k in new_s}
     out = _with_edges(brep, tuple(edges)).with_surfaces(surfaces)
     # each neighbour's boundary row must now be its lead edge's control points
     for e, (_f, g, k, _flipped) in led.items():
@@ -208,7 +186,7 @@ def refine_for_lead(brep: BRep, lead: tuple[int, ...], shared: set[int], junctio
         if np.abs(on - at).max() > 1e-9 * scale or q.shape[0] != out.faces[g].surface.control_points.shape[k]:
             raise ValueError(f"lead: after refinement, face {g}'s row along edge {e} does not share "
                              "the edge's control points (their knots differ)")
-    return out, tuple(sorted(directions))
+    return out, tuple(sorted(neighbours))
 
 
 def _with_edges(brep: BRep, edges) -> BRep:

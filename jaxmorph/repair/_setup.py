@@ -419,7 +419,9 @@ def probe_face(brep: BRep, face: int, surface: NurbsSurface, *, per_span: int, n
     return ratio, per_point, uv
 
 
-def _insert_values(kv: KnotVector, values) -> KnotVector:
+def _insert_values(kv: KnotVector, values, min_gap: float = 1e-3) -> KnotVector:
+    """``kv`` with the interior ``values`` added as knots, each value more than ``min_gap`` times
+    the domain's width away from every knot already there (or just added)."""
     lo, hi = kv.domain
     width = hi - lo
     existing = sorted(set(kv.knots))
@@ -427,7 +429,7 @@ def _insert_values(kv: KnotVector, values) -> KnotVector:
     for x in sorted(set(float(v) for v in values)):
         if not lo < x < hi:
             continue
-        if min(abs(x - k) for k in existing + new) <= 1e-3 * width:
+        if min(abs(x - k) for k in existing + new) <= min_gap * width:
             continue
         new.append(x)
     if not new:
