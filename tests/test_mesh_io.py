@@ -118,7 +118,7 @@ def test_writes_are_atomic_and_inputs_protected(rae, tmp_path):
 
 def test_argument_errors(rae, tmp_path):
     with pytest.raises(ValueError, match="unknown mesh format"):
-        write_mesh(rae, tmp_path / "x.cgns")
+        write_mesh(rae, tmp_path / "x.stl")
     with pytest.raises(FileNotFoundError):
         read_mesh(tmp_path / "missing.su2")
     truncated = tmp_path / "truncated.su2"

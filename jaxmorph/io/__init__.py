@@ -2,10 +2,10 @@
 
 ``jaxmorph.io`` is the only jaxmorph package that imports OCP or cadquery;
 the rest of the library (in particular :mod:`jaxmorph.nurbs`) stays free of
-them.  It is also the only package that imports meshio: CFD meshes (SU2, VTU,
-Gmsh) are read and written here (:func:`read_mesh`, :func:`write_mesh`,
-:class:`Mesh`), and CFD surface grids (SU2 markers, meshio formats, plot3d)
-by :func:`read_surface_grid`.
+them.  It is also the only package that imports meshio and VTK: CFD meshes
+(SU2, VTU, Gmsh, CGNS) are read and written here (:func:`read_mesh`,
+:func:`write_mesh`, :class:`Mesh`, :class:`Zone`), and CFD surface grids (SU2
+markers, CGNS, meshio formats, plot3d) by :func:`read_surface_grid`.
 """
 
 from ._brep_occ import brep_from_occ as brep_from_occ
@@ -14,6 +14,7 @@ from ._check import StepCheck as StepCheck
 from ._check import check_step as check_step
 from ._files import atomic_output as atomic_output
 from ._mesh import Mesh as Mesh
+from ._mesh import Zone as Zone
 from ._mesh import read_mesh as read_mesh
 from ._mesh import write_mesh as write_mesh
 from ._occ_nurbs import curve_from_occ as curve_from_occ

@@ -1,4 +1,4 @@
-"""CFD volume meshes: `Mesh`, `read_mesh` and `write_mesh` (SU2, VTU, Gmsh) through meshio.
+"""CFD volume meshes: `Mesh`, `read_mesh` and `write_mesh` (SU2, VTU, Gmsh through meshio; CGNS).
 
 The container
 -------------
@@ -34,6 +34,19 @@ Formats
   ``$PhysicalNames``; domain cells are written in a physical group named
   ``"domain"``.
 
+* CGNS (``.cgns``, ADF or HDF5; see :mod:`jaxmorph.io._cgns`): every base
+  and zone, structured or unstructured.  Nodes are the zones' nodes one after
+  the other in the file's zone order, each zone in its own order (structured:
+  i fastest), so nodes on a block interface are there once per block;
+  ``zones`` gives each zone's node range and, for structured zones, its
+  shape.  Domain cells are those of the base's cell dimension (structured
+  zones: quads or hexahedra); markers are the boundary conditions, named by
+  their family (else by the BC's name).  Points have as many columns as the
+  file has coordinate arrays.  `write_mesh` writes CGNS only over the layout
+  the mesh was read from (``layout``): a copy of that file, same format,
+  with its coordinate arrays replaced; a mesh from another format goes to
+  SU2, VTU or Gmsh.
+
 VTU and Gmsh store 3 coordinates per point: a mesh whose cells are at most
 2-D and whose third coordinate is exactly 0 everywhere is read back with 2.
 
@@ -53,12 +66,13 @@ import io as _stdio
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from ._files import atomic_output, same_file
 
-__all__ = ["Mesh", "read_mesh", "write_mesh"]
+__all__ = ["Mesh", "Zone", "read_mesh", "write_mesh"]
 
 # VTK cell type ids, which SU2 uses too.
 _SU2_IDS = {"line": 3, "triangle": 5, "quad": 9, "tetra": 10, "hexahedron": 12, "wedge": 13, "pyramid": 14}
@@ -67,7 +81,31 @@ _TOPOLOGICAL_DIM = {
     "polygon": 2, "tetra": 3, "tetra10": 3, "hexahedron": 3, "hexahedron20": 3, "hexahedron27": 3,
     "wedge": 3, "wedge15": 3, "pyramid": 3, "pyramid13": 3,
 }
-_FORMATS = {".su2": "su2", ".vtu": "vtu", ".msh": "gmsh"}
+_FORMATS = {".su2": "su2", ".vtu": "vtu", ".msh": "gmsh", ".cgns": "cgns"}
+
+
+class Zone(NamedTuple):
+    """A zone (block) of a multi-zone grid: its nodes are ``points[start:stop]``.
+
+    Attributes:
+        start, stop: the zone's node index range in the grid's ``points``.
+        shape: a structured zone's node counts ``(ni, nj[, nk])``, its nodes
+            in CGNS order (i fastest: node ``i + ni * (j + nj * k)``); None for
+            an unstructured zone (or a part of a zone).
+    """
+
+    start: int
+    stop: int
+    shape: tuple[int, ...] | None = None
+
+    @property
+    def nodes(self) -> slice:
+        """``slice(start, stop)``: ``points[zone.nodes]`` are the zone's nodes."""
+        return slice(self.start, self.stop)
+
+    @property
+    def n_nodes(self) -> int:
+        return self.stop - self.start
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -81,12 +119,19 @@ class Mesh:
         markers: boundary markers by name, each a dict by cell type of (m, k)
             int64 arrays (lines in 2-D, triangles / quads in 3-D).
         source: the file the mesh was read from (None if built in memory).
+        zones: zone name -> `Zone` (node range, structured shape) for a
+            multi-zone grid (CGNS); empty otherwise.
+        layout: the CGNS file whose layout (zones, sections, boundary
+            conditions) these nodes follow; kept by `with_points`, so that
+            `write_mesh` can write a morphed grid back as CGNS.
     """
 
     points: np.ndarray
     cells: dict[str, np.ndarray]
     markers: dict[str, dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
     source: str | None = None
+    zones: dict[str, Zone] = dataclasses.field(default_factory=dict)
+    layout: str | None = None
 
     def __post_init__(self):
         points = np.asarray(self.points, dtype=np.float64)
@@ -98,9 +143,14 @@ class Mesh:
             str(name): {t: _connectivity(c, n, f"markers[{name!r}][{t!r}]") for t, c in dict(m).items()}
             for name, m in dict(self.markers).items()
         }
+        zones = {str(name): Zone(*z) for name, z in dict(self.zones).items()}
+        for name, z in zones.items():
+            if not 0 <= z.start <= z.stop <= n:
+                raise ValueError(f"zones[{name!r}] = {z.start}:{z.stop} is outside the {n} points")
         object.__setattr__(self, "points", points)
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "markers", markers)
+        object.__setattr__(self, "zones", zones)
 
     @property
     def dim(self) -> int:
@@ -123,11 +173,11 @@ class Mesh:
         return np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
 
     def with_points(self, points) -> Mesh:
-        """The same mesh (cells, markers) with new node coordinates (same shape)."""
+        """The same mesh (cells, markers, zones, layout) with new node coordinates (same shape)."""
         points = np.asarray(points, dtype=np.float64)
         if points.shape != self.points.shape:
             raise ValueError(f"points must have shape {self.points.shape}, got {points.shape}")
-        return Mesh(points, self.cells, self.markers, source=None)
+        return Mesh(points, self.cells, self.markers, source=None, zones=self.zones, layout=self.layout)
 
 
 def _connectivity(c, n_points: int, name: str) -> np.ndarray:
@@ -171,19 +221,25 @@ def _quiet_meshio():
 
 
 def read_mesh(path, file_format: str | None = None) -> Mesh:
-    """Read an SU2, VTU or Gmsh mesh (format from the extension unless given).
+    """Read an SU2, VTU, Gmsh or CGNS mesh (format from the extension unless given).
 
     Returns a `Mesh` whose ``cells`` are the domain cells (highest topological
-    dimension) merged by type and whose ``markers`` are the named boundary
-    element sets (SU2 markers, Gmsh physical groups, VTU ``marker:<name>``
-    cell data).  See the module notes for what each format keeps.
+    dimension; for CGNS the base's cell dimension) merged by type and whose
+    ``markers`` are the named boundary element sets (SU2 markers, Gmsh
+    physical groups, VTU ``marker:<name>`` cell data, CGNS boundary
+    conditions by family).  CGNS files (ADF or HDF5, structured and
+    unstructured zones) also give ``zones``: each zone's node range, nodes in
+    the file's order and never merged across zones.  See the module notes for
+    what each format keeps.
     """
-    import meshio
-
     path = _as_path(path, "path")
     fmt = _format(path, file_format)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    if fmt == "cgns":
+        return _read_cgns_mesh(path)
+    import meshio
+
     try:
         with _quiet_meshio():
             raw = meshio.read(path, file_format=fmt)
@@ -220,6 +276,14 @@ def read_mesh(path, file_format: str | None = None) -> Mesh:
         {n: {t: np.concatenate(v) for t, v in m.items()} for n, m in markers.items()},
         source=str(path),
     )
+
+
+def _read_cgns_mesh(path: Path) -> Mesh:
+    from ._cgns import read_cgns
+
+    grid = read_cgns(path)
+    zones = {z.name: Zone(z.start, z.stop, z.shape) for z in grid.zones}
+    return Mesh(grid.points, grid.cells, grid.markers, source=str(path), zones=zones, layout=str(path))
 
 
 def _su2_marker_names(path: Path) -> dict[int, str]:
@@ -271,12 +335,18 @@ def write_mesh(
     overwrite_input: bool = False,
     check: Callable[[Mesh], object] | None = None,
 ) -> Path:
-    """Write a `Mesh` as SU2, VTU or Gmsh (format from the extension unless given), atomically.
+    """Write a `Mesh` as SU2, VTU, Gmsh or CGNS (format from the extension unless given), atomically.
 
     Args:
-        mesh: the mesh (points, domain cells, markers are all written).
+        mesh: the mesh (points, domain cells, markers are all written).  For
+            CGNS only the coordinates are new: the file is a copy of
+            ``mesh.layout`` (the CGNS file the mesh was read from, in its
+            format, ADF or HDF5) with each zone's coordinate arrays
+            replaced; a mesh without a CGNS layout is refused (write SU2,
+            VTU or Gmsh instead).
         path: the file to write (its folder must exist).
-        file_format: ``"su2"``, ``"vtu"`` or ``"gmsh"``; default from the suffix.
+        file_format: ``"su2"``, ``"vtu"``, ``"gmsh"`` or ``"cgns"``; default
+            from the suffix.
         overwrite_input: allow writing over ``mesh.source`` (refused otherwise).
         check: called with the mesh before anything is written; an exception
             it raises (e.g. an inverted-cell ``ValueError``) stops the write.
@@ -288,19 +358,36 @@ def write_mesh(
         raise TypeError(f"mesh must be a jaxmorph.io.Mesh, got {type(mesh).__name__}")
     path = _as_path(path, "path")
     fmt = _format(path, file_format)
-    if not overwrite_input and mesh.source and same_file(path, mesh.source):
+    if not overwrite_input and any(f and same_file(path, f) for f in (mesh.source, mesh.layout)):
         raise ValueError(f"{path}: this is the file the mesh was read from; pass overwrite_input=True")
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such folder (writing {path.name})")
+    if fmt == "cgns":
+        _cgns_layout(mesh, path)
     if check is not None:
         check(mesh)
     with atomic_output(path, suffix=path.suffix or ".tmp") as tmp:
-        if fmt == "su2":
+        if fmt == "cgns":
+            from ._cgns import write_coordinates
+
+            write_coordinates(mesh.layout, tmp, mesh.points)
+        elif fmt == "su2":
             _write_su2(mesh, tmp)
         else:
             _write_meshio(mesh, tmp, fmt)
     return path
+
+
+def _cgns_layout(mesh: Mesh, path: Path) -> None:
+    """Refuse a CGNS write that has no CGNS file to follow, or whose file no longer fits the mesh."""
+    if not mesh.layout:
+        raise ValueError(
+            f"{path}: CGNS is written over the layout of the CGNS file a mesh was read from "
+            "(Mesh.layout), and this mesh has none; write it as .su2, .vtu or .msh instead"
+        )
+    if not Path(mesh.layout).is_file():
+        raise FileNotFoundError(f"{path}: {mesh.layout}, the CGNS file of this mesh's layout, is gone")
 
 
 def _su2_block(f, cells: Mapping[str, np.ndarray], where: str) -> None:

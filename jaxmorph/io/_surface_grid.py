@@ -1,4 +1,4 @@
-"""CFD surface grids from files: SU2 markers, meshio formats, plot3d.
+"""CFD surface grids from files: SU2 markers, CGNS, meshio formats, plot3d.
 
 `read_surface_grid` returns the nodes and the surface cells of a grid, with
 the nodes renumbered from 0 in the order of the file's own node numbers
@@ -9,9 +9,19 @@ the nodes renumbered from 0 in the order of the file's own node numbers
   ``marker=`` only that marker's elements, e.g. the 192 line elements of
   an airfoil wall (``NDIME= 2`` gives ``(N, 2)`` points).  Without a
   marker, every marker's elements.
-* meshio formats (VTU/VTK, Gmsh ``.msh``, STL, CGNS where meshio has the
-  optional h5py): the triangles and quads (line cells for a 2-D grid);
-  ``marker=`` selects a Gmsh physical group or a meshio cell set by name.
+* CGNS (``.cgns``, ADF or HDF5, structured and unstructured zones; read as
+  `read_mesh` reads it): a surface-grid file (base cell dimension below the
+  physical one, e.g. structured surface blocks in 3-D) gives its cells; a
+  volume (or 2-D) grid gives its boundary-condition elements.  ``marker=``
+  selects boundary conditions by family (or BC name).  Nodes are the zones'
+  nodes in the file's order, once per zone: a node on a block interface is
+  there once for each block that stores it.  ``zones`` gives each zone's
+  range of ``points`` (and its structured shape when the whole zone is
+  there); `write_surface_grid` with ``like=`` writes moved nodes back into a
+  copy of the file.
+* meshio formats (VTU/VTK, Gmsh ``.msh``, STL): the triangles and quads
+  (line cells for a 2-D grid); ``marker=`` selects a Gmsh physical group or
+  a meshio cell set by name.
 * plot3d (``.x``, ``.xyz``, ``.p3d``, ``.g``): ASCII or Fortran-unformatted
   multi-block (or single-block) grids with one index dimension of size 1,
   or 2-D (x, y) grids; each block becomes quads, blocks in file order.
@@ -19,12 +29,15 @@ the nodes renumbered from 0 in the order of the file's own node numbers
 
 from __future__ import annotations
 
+import types
+from collections.abc import Mapping
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from ._mesh import read_mesh
+from ._files import atomic_output, same_file
+from ._mesh import Zone, read_mesh
 
 __all__ = ["SurfaceGrid", "read_plot3d", "read_su2_markers", "read_surface_grid", "write_surface_grid"]
 
@@ -41,13 +54,19 @@ class SurfaceGrid(NamedTuple):
             node indices into ``points``.
         node_ids: ``(N,)`` each node's index in the file's own node list.
         markers: marker name -> indices into ``points`` of its nodes (SU2
-            markers, Gmsh physical groups; one entry per selected marker).
+            markers, Gmsh physical groups, CGNS boundary conditions; one
+            entry per selected marker).
+        zones: zone name -> `jaxmorph.io.Zone`, its range of ``points``
+            (multi-zone CGNS grids; empty for other formats).
+        source: the file the grid was read from.
     """
 
     points: np.ndarray
     cells: dict[str, np.ndarray]
     node_ids: np.ndarray
     markers: dict[str, np.ndarray]
+    zones: Mapping[str, Zone] = types.MappingProxyType({})
+    source: str | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -125,6 +144,43 @@ def _su2_grid(path: Path, marker) -> SurfaceGrid:
             blocks.setdefault(t, []).append(c)
         ids_of[name] = np.concatenate([c.ravel() for c in markers[name].values()])
     return _subset(points, blocks, ids_of, path)
+
+
+# ---------------------------------------------------------------------------
+# CGNS
+# ---------------------------------------------------------------------------
+
+
+def _cgns_grid(path: Path, marker) -> SurfaceGrid:
+    mesh = read_mesh(path, "cgns")
+    names = list(mesh.markers)
+    surface_file = max((_surface_dim(t) for t in mesh.cells), default=0) < mesh.dim
+    if marker is None and surface_file:
+        blocks = {t: [c] for t, c in mesh.cells.items()}
+        ids_of = {}
+    else:
+        wanted = names if marker is None else ([marker] if isinstance(marker, str) else list(marker))
+        for name in wanted:
+            if name not in mesh.markers:
+                raise ValueError(f"{path}: no marker {name!r} (CGNS boundary-condition families / names: "
+                                 f"{', '.join(names) or 'none'})")
+        blocks, ids_of = {}, {}
+        for name in wanted:
+            for t, c in mesh.markers[name].items():
+                blocks.setdefault(t, []).append(c)
+            ids_of[name] = np.concatenate([c.ravel() for c in mesh.markers[name].values()])
+    grid = _subset(mesh.points, blocks, ids_of, path)
+    zones = {}
+    for name, z in mesh.zones.items():
+        lo, hi = np.searchsorted(grid.node_ids, [z.start, z.stop])
+        if hi > lo:
+            whole = hi - lo == z.n_nodes
+            zones[name] = Zone(int(lo), int(hi), z.shape if whole else None)
+    return grid._replace(zones=zones, source=str(path))
+
+
+def _surface_dim(cell_type: str) -> int:
+    return {"line": 1, "triangle": 2, "quad": 2}.get(cell_type, 3)
 
 
 # ---------------------------------------------------------------------------
@@ -311,23 +367,29 @@ def read_surface_grid(path, marker=None, file_format: str | None = None) -> Surf
     """Read a CFD surface grid: its nodes (used by surface cells) and cells.
 
     Args:
-        path: an SU2 mesh (``.su2``), a plot3d grid (``.x``, ``.xyz``,
-            ``.p3d``, ``.g``, ``.grd``) or any format meshio reads (VTU,
-            VTK, Gmsh, STL, CGNS with h5py, ...).
-        marker: SU2 marker name(s), or a Gmsh physical group / meshio cell
-            set name: only those cells.
+        path: an SU2 mesh (``.su2``), a CGNS file (``.cgns``, ADF or HDF5,
+            structured or unstructured zones), a plot3d grid (``.x``,
+            ``.xyz``, ``.p3d``, ``.g``, ``.grd``) or any format meshio reads
+            (VTU, VTK, Gmsh, STL, ...).
+        marker: SU2 marker name(s), CGNS boundary-condition family (or BC)
+            name(s), or a Gmsh physical group / meshio cell set name: only
+            those cells.
         file_format: force a meshio format name (``"vtu"``, ``"gmsh"``, ...),
-            or ``"su2"`` / ``"plot3d"``.
+            or ``"su2"`` / ``"cgns"`` / ``"plot3d"``.
 
     Returns:
         A `SurfaceGrid`; ``points`` are in the order of the file's node
-        numbers, ``node_ids`` maps them back.
+        numbers, ``node_ids`` maps them back.  For CGNS the file's node
+        numbers are the zones' nodes one zone after the other (structured
+        zones in CGNS order, i fastest), and ``zones`` names their ranges.
     """
     path = _check_file(path)
     fmt = (file_format or "").lower()
     suffix = path.suffix.lower()
     if fmt == "su2" or (not fmt and suffix == ".su2"):
         return _su2_grid(path, marker)
+    if fmt == "cgns" or (not fmt and suffix == ".cgns"):
+        return _cgns_grid(path, marker)
     if fmt == "plot3d" or (not fmt and suffix in _PLOT3D):
         if marker is not None:
             raise ValueError(f"{path}: plot3d grids have no markers")
@@ -335,16 +397,59 @@ def read_surface_grid(path, marker=None, file_format: str | None = None) -> Surf
     return _meshio_grid(path, marker, file_format)
 
 
-def write_surface_grid(path, points, cells: dict[str, np.ndarray], point_data=None) -> Path:
-    """Write nodes and cells with meshio (format from the file name; e.g. ``.vtu`` for ParaView)."""
-    import meshio
+def write_surface_grid(path, points, cells: dict[str, np.ndarray], point_data=None, *,
+                       like: SurfaceGrid | None = None, overwrite_input: bool = False) -> Path:
+    """Write nodes and cells, atomically: meshio formats by the file name (``.vtu`` for ParaView), or CGNS.
 
+    Args:
+        path: the file to write; its suffix picks the format.
+        points: ``(N, 2)`` or ``(N, 3)`` node coordinates.
+        cells: cell type -> node indices (meshio formats).
+        point_data: optional arrays per node (meshio formats).
+        like: for ``.cgns``: the `SurfaceGrid` read from a CGNS file whose
+            nodes ``points`` are (same order).  The file written is a copy of
+            ``like.source`` (same format, zones, sections, boundary
+            conditions) whose nodes ``like.node_ids`` get ``points``; its
+            other nodes keep their coordinates.  CGNS is not written without
+            it (write ``.vtu`` instead).
+        overwrite_input: allow writing over ``like.source``.
+
+    Returns the written path.  On any failure no file is left and an existing
+    file at ``path`` is unchanged.
+    """
     path = Path(path)
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise ValueError(f"points must have shape (N, 2) or (N, 3), got {pts.shape}")
+    if path.suffix.lower() == ".cgns":
+        return _write_cgns_surface(path, pts, like, overwrite_input)
+    import meshio
+
     if pts.shape[1] == 2:
         pts = np.concatenate([pts, np.zeros((pts.shape[0], 1))], axis=1)
-    meshio.write_points_cells(str(path), pts, [(t, np.asarray(c)) for t, c in cells.items()],
-                              point_data=point_data or {})
+    with atomic_output(path, suffix=path.suffix or ".tmp") as tmp:
+        meshio.write_points_cells(tmp, pts, [(t, np.asarray(c)) for t, c in cells.items()],
+                                  point_data=point_data or {})
+    return path
+
+
+def _write_cgns_surface(path: Path, pts: np.ndarray, like, overwrite_input: bool) -> Path:
+    from ._cgns import read_cgns, write_coordinates
+
+    if not isinstance(like, SurfaceGrid) or not like.source or Path(like.source).suffix.lower() != ".cgns":
+        raise ValueError(
+            f"{path}: CGNS is written over the layout of the CGNS file a grid was read from: pass "
+            "like=<the SurfaceGrid read_surface_grid gave for it>; without one, write .vtu instead"
+        )
+    if pts.shape != like.points.shape:
+        raise ValueError(f"points must have the shape of like.points, {like.points.shape}, got {pts.shape}")
+    if not overwrite_input and same_file(path, like.source):
+        raise ValueError(f"{path}: this is the file the grid was read from; pass overwrite_input=True")
+    full = read_cgns(like.source).points.copy()
+    if like.node_ids.size and like.node_ids.max() >= full.shape[0]:
+        raise ValueError(f"{path}: like.node_ids do not fit {like.source} ({full.shape[0]} nodes); "
+                         "has the file changed?")
+    full[like.node_ids] = pts
+    with atomic_output(path, suffix=".cgns") as tmp:
+        write_coordinates(like.source, tmp, full)
     return path
