@@ -3,8 +3,10 @@
 The references are independent of the reader: the SU2 files' own columns
 (parsed here with plain numpy), SU2's vertex-normal construction and its
 SU2_DOT projection formula rebuilt from the wall contour, SU2's regression
-value of Sens_Geo for the NACA 0012 case, and SU2's finite-difference drag
-gradient for its 38 Hicks-Henne bumps on that case.
+values of Sens_Geo for the NACA 0012 and the RAE 2822 cases, and SU2's
+finite-difference drag gradients for its 38 Hicks-Henne bumps on both.  The
+two restarts store ``Surface_Sensitivity`` differently (integrated / density;
+``jaxmorph/io/_su2_convention.py``), which these tests prove.
 """
 
 from __future__ import annotations
@@ -28,24 +30,21 @@ NACA_MESH = DATA / "mesh_NACA0012_inv.su2"
 NACA_ADJ = DATA / "solution_adj_cd_naca0012.csv"
 RAE_MESH = DATA / "mesh_RAE2822_turb.su2"
 RAE_ADJ = DATA / "solution_adj_cd_rae2822.csv"
+NACA_CFG = DATA / "inv_NACA0012_basic.cfg"  # SU2 7+ keys (SOLVER= EULER)
+RAE_CFG = DATA / "contadj_rans_rae2822_keys.cfg"  # SU2 6 keys (PHYSICAL_PROBLEM= RANS)
 
-# SU2's drag-coefficient gradient for the 38 Hicks-Henne bumps of the NACA 0012
-# Euler case (M 0.8, AoA 1.25 deg; bumps 0-18 on the lower side at x = 0.05 ... 0.95,
-# 19-37 on the upper side) from finite differences with step 1e-3 (FINDIFF_STEP): the
-# "DRAG" column of su2code/TestCases cont_adj_euler/naca0012/of_grad_findiff_1E-3.plt
-# (LGPL-2.1).  SU2's continuous-adjoint lift gradient in the same folder
-# (of_grad_cl.plt) agrees with its "LIFT" column to a few per cent.
-SU2_FD_DRAG = np.array([
-    0.0372949, 0.0448823, 0.0548712, 0.0575993, 0.0448293, 0.0108634, -0.0418044, -0.1049409,
-    -0.1663481, -0.2153848, -0.2475623, -0.2682211, -0.2843322, -0.3044427, -0.335912, -0.3834688,
-    -0.4521531, -0.5652827, -0.8169638,
-    0.6445819, 1.1810389, 1.5001446, 1.617518, 1.5514395, 1.3335544, 1.0235368, 0.6728914, 0.3364578,
-    0.060362, -0.1315048, -0.2284935, -0.2230533, -0.1204585, 0.0342149, 0.2004612, 0.3342762,
-    0.4528149, 0.682773,
-])
-# SU2 8.2.0 TestCases/parallel_regression.py, test "contadj_naca0012": Sens_Geo = -0.726250,
-# where SU2 sums Sens_Geo -= CSensitivity over the wall vertices.
+# SU2's finite-difference drag gradients for the 38 Hicks-Henne bumps (flow solver re-run per bump;
+# bumps 0-18 on the lower side at x = 0.05 ... 0.95, 19-37 on the upper side): NACA 0012 Euler
+# (M 0.8, AoA 1.25 deg, step 1e-3) and RAE 2822 RANS-SA (step 1e-4), the "DRAG" column of
+# su2code/TestCases cont_adj_euler/naca0012/of_grad_findiff_1E-3.plt and
+# cont_adj_rans/rae2822/of_grad_findiff_1E-4.plt (LGPL-2.1).
+NACA_FD = DATA / "of_grad_findiff_1E-3_naca0012.plt"
+RAE_FD = DATA / "of_grad_findiff_1E-4_rae2822.plt"
+# SU2's regression values of Sens_Geo (TestCases/parallel_regression.py, third of the last four
+# test_vals), where SU2 sums Sens_Geo -= CSensitivity over the wall vertices: "contadj_naca0012"
+# (SU2 8.1 and later) and "contadj_rans_rae2822" (SU2 5.0 and later).
 SU2_SENS_GEO = -0.726250
+SU2_SENS_GEO_RAE = -0.212470
 
 
 # ---------------------------------------------------------------- independent references
@@ -84,6 +83,36 @@ def _su2_vertex_normals(mesh: Mesh, marker: str) -> dict[int, np.ndarray]:
     return {int(i): n for i, n in zip(loop, out_of_body)}
 
 
+def _su2_fd_drag(path: Path) -> np.ndarray:
+    """The DRAG column of an SU2 of_grad_findiff .plt file (one header line, comma separated)."""
+    with open(path) as f:
+        names = [n.strip().strip('"') for n in f.readline().split("=", 1)[1].split(",")]
+    return np.loadtxt(path, delimiter=",", skiprows=1)[:, names.index("DRAG")]
+
+
+def _hicks_henne(mesh: Mesh, marker: str, indices: np.ndarray, dFdx: np.ndarray) -> np.ndarray:
+    """dF/db for SU2's 38 HICKS_HENNE bumps (CSurfaceMovement::SetHicksHenne), scale 1.
+
+    dy = sin(pi x^(ln 0.5 / ln x_k))^3 on the upper side (SU2: the vertex normal,
+    which points into the flow, has Normal[1] > 0), minus that on the lower side.
+    """
+    x = mesh.points[indices]
+    normal = _su2_vertex_normals(mesh, marker)
+    upper = np.array([normal[i][1] > 0 for i in indices])
+    locations = np.r_[np.arange(1, 20), np.arange(1, 20)] * 0.05
+    out = []
+    for k, xk in enumerate(locations):
+        bump = np.sin(np.pi * np.clip(x[:, 0], 0.0, 1.0) ** (np.log(0.5) / np.log(xk))) ** 3
+        dy = np.where(upper, bump, 0.0) if k >= 19 else np.where(~upper, -bump, 0.0)
+        out.append(np.sum(dFdx[:, 1] * dy))
+    return np.array(out)
+
+
+def _against(G: np.ndarray, fd: np.ndarray) -> tuple[float, float, float]:
+    """(slope, correlation, relative L2 error): slope = least-squares scale taking G to fd."""
+    return (G @ fd) / (G @ G), np.corrcoef(G, fd)[0, 1], np.linalg.norm(G - fd) / np.linalg.norm(fd)
+
+
 def _inside(loop_points: np.ndarray, points: np.ndarray) -> np.ndarray:
     from matplotlib.path import Path as Polygon
 
@@ -105,7 +134,7 @@ def rae():
 
 @pytest.fixture(scope="module")
 def naca_sens(naca):
-    return read_su2_sensitivity(NACA_ADJ, naca, "airfoil")
+    return read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG)
 
 
 @pytest.fixture(scope="module")
@@ -170,57 +199,136 @@ def test_first_order_change_is_su2s_own_projection_and_flips_with_the_normal(nac
 
 
 def test_hicks_henne_gradient_matches_su2_finite_differences(naca, naca_sens):
-    """SU2's Hicks-Henne bumps (CSurfaceMovement::SetHicksHenne) through dF/dx vs SU2's FD drag gradient."""
+    """NACA 0012 (integrated storage) through SU2's bumps against SU2's finite differences."""
     indices, dFdx = naca_sens
-    x = naca.points[indices]
-    normal = _su2_vertex_normals(naca, "airfoil")
-    upper = np.array([normal[i][1] > 0 for i in indices])  # SU2: Normal[1] > 0 on the upper side
-    locations = np.r_[np.arange(1, 20), np.arange(1, 20)] * 0.05
-    sides = np.r_[np.zeros(19, bool), np.ones(19, bool)]
-
-    def gradient(g):
-        out = []
-        for xk, up in zip(locations, sides):
-            bump = np.sin(np.pi * np.clip(x[:, 0], 0.0, 1.0) ** (np.log(0.5) / np.log(xk))) ** 3
-            dy = np.where(upper, bump, 0.0) if up else np.where(~upper, -bump, 0.0)
-            out.append(np.sum(g[:, 1] * dy))
-        return np.array(out)
-
-    def compare(g):
-        rel = np.linalg.norm(g - SU2_FD_DRAG) / np.linalg.norm(SU2_FD_DRAG)
-        return rel, np.corrcoef(g, SU2_FD_DRAG)[0, 1], (g @ SU2_FD_DRAG) / (g @ g)
-
-    G = gradient(dFdx)
-    rel, corr, scale = compare(G)
-    assert corr > 0.97 and 0.95 < scale < 1.08 and rel < 0.25, (rel, corr, scale)
-    aft = locations >= 0.25  # away from the leading edge, where the coarse-grid adjoint is least accurate
-    assert np.linalg.norm(G[aft] - SU2_FD_DRAG[aft]) / np.linalg.norm(SU2_FD_DRAG[aft]) < 0.12
-    # the other conventions fail: opposite normal, or a second length factor
-    assert compare(-G)[1] < -0.97
-    _, _, lengths = wall_normals(naca, "airfoil")
-    assert compare(gradient(dFdx * lengths[:, None]))[2] > 30
+    fd = _su2_fd_drag(NACA_FD)
+    G = _hicks_henne(naca, "airfoil", indices, dFdx)
+    slope, corr, rel = _against(G, fd)
+    # as good as the data allow: this coarse-grid Euler adjoint is least accurate at the leading edge
+    assert corr > 0.97 and 0.95 < slope < 1.08 and rel < 0.25, (slope, corr, rel)
+    aft = np.r_[np.arange(1, 20), np.arange(1, 20)] * 0.05 >= 0.25
+    assert np.linalg.norm(G[aft] - fd[aft]) / np.linalg.norm(fd[aft]) < 0.12
+    # the other readings fail: opposite normal, or the density reading (a second length factor)
+    assert _against(-G, fd)[1] < -0.97
+    density = read_su2_sensitivity(NACA_ADJ, naca, "airfoil", normal="density")[1]
+    assert _against(_hicks_henne(naca, "airfoil", indices, density), fd)[0] > 30
 
 
-# ---------------------------------------------------------------- RAE 2822: old restart, matching
+# ---------------------------------------------------------------- RAE 2822: a density (SU2 6 restart)
 
 
-def test_rae2822_restart_with_trailing_commas(rae):
-    indices, dFdx = read_su2_sensitivity(RAE_ADJ, RAE_MESH, "AIRFOIL")  # the mesh by path
-    np.testing.assert_array_equal(indices, rae.marker_nodes("AIRFOIL"))
+@pytest.fixture(scope="module")
+def rae_reference(rae):
+    """s_i by wall node and SU2's vertex normal N_i (into the flow, |N_i| its dual length), from the files."""
     columns = _su2_columns(RAE_ADJ)
     s = dict(zip(columns["PointID"].astype(int), columns["Surface_Sensitivity"]))
-    s = np.array([s[i] for i in indices])
-    assert np.all(s != 0)
-    np.testing.assert_allclose(np.linalg.norm(dFdx, axis=1), np.abs(s), rtol=1e-13)
-    normal = _su2_vertex_normals(rae, "AIRFOIL")
-    N = np.array([normal[i] for i in indices])
-    np.testing.assert_allclose(np.einsum("ij,ij->i", dFdx, -N / np.linalg.norm(N, axis=1)[:, None]), s,
-                               rtol=1e-12, atol=1e-12 * np.abs(s).max())
+    normals = _su2_vertex_normals(rae, "AIRFOIL")
+    nodes = rae.marker_nodes("AIRFOIL")
+    return np.array([s[i] for i in nodes]), np.array([normals[i] for i in nodes])
+
+
+def test_rae2822_sens_geo_is_minus_the_dual_length_weighted_sum(rae_reference):
+    """SU2 6 wrote CSensitivity / |N_i|: the plain sum is not Sens_Geo, the |N_i|-weighted one is."""
+    s, N = rae_reference
+    assert np.sum(s) == pytest.approx(-23.9307, abs=1e-4)
+    assert np.sum(s * np.linalg.norm(N, axis=1)) == pytest.approx(-SU2_SENS_GEO_RAE, abs=2e-6)
+
+
+def test_rae2822_density_reading_trailing_commas_and_config(rae, rae_reference):
+    indices, dFdx = read_su2_sensitivity(RAE_ADJ, RAE_MESH, "AIRFOIL", config=RAE_CFG)  # the mesh by path
+    np.testing.assert_array_equal(indices, rae.marker_nodes("AIRFOIL"))
+    s, N = rae_reference
+    # dF/dx_i = s_i |N_i| n_i, n_i = -N_i / |N_i| out of the flow
+    np.testing.assert_allclose(dFdx, -s[:, None] * N, rtol=0, atol=1e-13 * np.abs(s).max())
+    for explicit in (read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", normal="density"),
+                     read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=NACA_CFG, normal="density")):
+        np.testing.assert_array_equal(explicit[1], dFdx)  # normal= wins over config
+    *_, convention = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=RAE_CFG, return_convention=True)
+    assert (convention.normal, convention.writer) == ("density", "SU2 <= 6 restart / solution file")
+    assert "Conservative_1" in convention.reason and "PHYSICAL_PROBLEM= RANS" in convention.reason
+
+
+def test_rae2822_hicks_henne_gradient_matches_su2_finite_differences(rae):
+    """RAE 2822 RANS drag: the density reading against SU2's own finite differences (step 1e-4)."""
+    indices, dFdx = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=RAE_CFG)
+    fd = _su2_fd_drag(RAE_FD)
+    slope, corr, rel = _against(_hicks_henne(rae, "AIRFOIL", indices, dFdx), fd)
+    assert 0.95 <= slope <= 1.10 and corr >= 0.99, (slope, corr, rel)
+    # the integrated reading (the reader's old one) is about 100 times too large and correlates poorly
+    old = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", normal="integrated")[1]
+    slope_old, corr_old, _ = _against(_hicks_henne(rae, "AIRFOIL", indices, old), fd)
+    assert slope_old < 0.02 and corr_old < 0.8, (slope_old, corr_old)
+
+
+# ---------------------------------------------------------------- which storage: config, normal, errors
+
+
+def _config(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "adjoint.cfg"
+    path.write_text(text)
+    return path
+
+
+def test_a_normal_sensitivity_without_config_or_normal_is_refused(rae, naca):
+    for path, mesh, marker, hint in ((RAE_ADJ, rae, "AIRFOIL", "density"), (NACA_ADJ, naca, "airfoil",
+                                                                           "integrated")):
+        with pytest.raises(ValueError, match=r"config=.*normal='integrated' / normal='density'") as info:
+            read_su2_sensitivity(path, mesh, marker)
+        message = str(info.value)
+        assert str(path) in message and "the file alone cannot prove which" in message
+        assert f"its header suggests normal='{hint}'" in message
+
+
+def test_the_config_era_decides_when_the_header_does_not(rae, rae_reference, tmp_path):
+    """A trimmed restart (PointID, x, y, Surface_Sensitivity): SU2 6 restart = density, SU2 7 = integrated."""
+    s, N = rae_reference
+    nodes = rae.marker_nodes("AIRFOIL")
+    value = dict(zip(nodes, s))
+    trimmed = tmp_path / "trimmed.csv"
+    trimmed.write_text("PointID,x,y,Surface_Sensitivity\n" + "".join(
+        f"{i},{p[0]:.17g},{p[1]:.17g},{value.get(i, 0.0):.17g}\n" for i, p in enumerate(rae.points)))
+    v6 = _config(tmp_path, "PHYSICAL_PROBLEM= RANS  % SU2 6\nMATH_PROBLEM= CONTINUOUS_ADJOINT\n")
+    np.testing.assert_allclose(read_su2_sensitivity(trimmed, rae, "AIRFOIL", config=v6)[1], -s[:, None] * N,
+                               rtol=0, atol=1e-13 * np.abs(s).max())
+    v7 = tmp_path / "v7.cfg"
+    v7.write_text("SOLVER= RANS\nMATH_PROBLEM= CONTINUOUS_ADJOINT\n")
+    unit = N / np.linalg.norm(N, axis=1, keepdims=True)
+    np.testing.assert_allclose(read_su2_sensitivity(trimmed, rae, "AIRFOIL", config=v7)[1],
+                               -s[:, None] * unit, rtol=0, atol=1e-13 * np.abs(s).max())
+    # SU2 6 with wall rows only: its surface_adjoint.csv, which stores the integrated value
+    wall_only = tmp_path / "wall_only.csv"
+    wall_only.write_text("PointID,x,y,Surface_Sensitivity\n" + "".join(
+        f"{i},{rae.points[i, 0]:.17g},{rae.points[i, 1]:.17g},{value[i]:.17g}\n" for i in nodes))
+    np.testing.assert_allclose(read_su2_sensitivity(wall_only, rae, "AIRFOIL", config=v6)[1],
+                               -s[:, None] * unit, rtol=0, atol=1e-13 * np.abs(s).max())
+
+
+def test_a_config_of_the_other_era_warns_and_the_header_decides(rae):
+    v7 = DATA / "inv_NACA0012_basic.cfg"  # SOLVER= (SU2 7+), the RAE file's header is SU2 6's
+    expected = r"Conservative_1.*SU2 >= 7 configuration \(SOLVER= EULER\).*density"
+    with pytest.warns(UserWarning, match=expected):
+        got = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=v7)[1]
+    np.testing.assert_array_equal(got, read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", normal="density")[1])
+
+
+def test_config_and_normal_errors(naca, tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such SU2 configuration file"):
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=tmp_path / "missing.cfg")
+    empty = _config(tmp_path, "% only a comment\n")
+    with pytest.raises(ValueError, match="not an SU2 configuration file"):
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=empty)
+    unsolved = tmp_path / "unsolved.cfg"
+    unsolved.write_text("MATH_PROBLEM= CONTINUOUS_ADJOINT\n")
+    with pytest.raises(ValueError, match=r"neither SOLVER= .* nor PHYSICAL_PROBLEM= .*normal='integrated'"):
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=unsolved)
+    with pytest.raises(ValueError, match=r"normal must be one of \['integrated', 'density'\], got 'area'"):
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", normal="area")
 
 
 def test_point_id_and_coordinate_matching_agree_and_ignore_row_order(rae, naca, naca_sens, tmp_path):
-    by_id = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", match="point_id")
-    by_xy = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", match="coordinates")  # near-wall RANS nodes
+    by_id = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=RAE_CFG, match="point_id")
+    # near-wall RANS nodes
+    by_xy = read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=RAE_CFG, match="coordinates")
     np.testing.assert_array_equal(by_id[0], by_xy[0])
     np.testing.assert_array_equal(by_id[1], by_xy[1])
     lines = NACA_ADJ.read_text().splitlines()
@@ -228,7 +336,7 @@ def test_point_id_and_coordinate_matching_agree_and_ignore_row_order(rae, naca, 
     shuffled = tmp_path / "shuffled.csv"
     shuffled.write_text("\n".join([lines[0], *(lines[r] for r in rows)]) + "\n")
     for match in ("auto", "coordinates"):
-        indices, dFdx = read_su2_sensitivity(shuffled, naca, "airfoil", match=match)
+        indices, dFdx = read_su2_sensitivity(shuffled, naca, "airfoil", config=NACA_CFG, match=match)
         np.testing.assert_array_equal(indices, naca_sens[0])
         np.testing.assert_array_equal(dFdx, naca_sens[1])
 
@@ -252,19 +360,20 @@ def test_surface_files_v7_legacy_and_dat(naca, naca_sens, naca_reference, tmp_pa
     v7 = tmp_path / "surface_adjoint.csv"
     v7.write_text("PointID,x,y,Surface_Sensitivity\n" + "".join(
         f"{nodes[k]},{c['x'][k]:.16e},{c['y'][k]:.16e},{c['Surface_Sensitivity'][k]:.16e}\n" for k in order))
-    np.testing.assert_array_equal(read_su2_sensitivity(v7, naca, "airfoil")[1], naca_sens[1])
+    np.testing.assert_array_equal(read_su2_sensitivity(v7, naca, "airfoil", config=NACA_CFG)[1], naca_sens[1])
     # legacy (v4-v6) surface CSV: a SENS_AOA line, "Point"/"Sensitivity"/"x_coord"
     legacy = tmp_path / "surface_adjoint_legacy.csv"
     legacy.write_text('SENS_AOA=0.0123\n"Point","Sensitivity","PsiRho","Phi_x","Phi_y","PsiE","x_coord","y_coord"\n'
                       + "".join(f"{nodes[k]},{c['Surface_Sensitivity'][k]:.16e},0,0,0,0,{c['x'][k]:.16e},"
                                 f"{c['y'][k]:.16e}\n" for k in order))
-    np.testing.assert_array_equal(read_su2_sensitivity(legacy, naca, "airfoil")[1], naca_sens[1])
+    np.testing.assert_array_equal(read_su2_sensitivity(legacy, naca, "airfoil", config=NACA_CFG)[1],
+                                  naca_sens[1])
     # SU2_DOT surface_sensitivity.dat: x y dJ/dx dJ/dy, tab separated with a trailing tab, no header
     vector = s[:, None] * n_out
     dat = tmp_path / "surface_sensitivity.dat"
     dat.write_text("".join(f"{c['x'][k]:.15e}\t{c['y'][k]:.15e}\t{vector[k, 0]:.15e}\t{vector[k, 1]:.15e}\t\n"
                            for k in order))
-    indices, dFdx = read_su2_sensitivity(dat, naca, "airfoil")
+    indices, dFdx = read_su2_sensitivity(dat, naca, "airfoil", config=NACA_CFG)
     np.testing.assert_array_equal(indices, nodes)
     np.testing.assert_allclose(dFdx, naca_sens[1], rtol=1e-13, atol=1e-14)
     # ... and with a Tecplot header, z = 0 and dJ/dz = 0
@@ -272,8 +381,8 @@ def test_surface_files_v7_legacy_and_dat(naca, naca_sens, naca_reference, tmp_pa
     tec.write_text('TITLE = "sens"\nVARIABLES = "x","y","z","dJ/dx","dJ/dy","dJ/dz"\nZONE T="w", N=200\n'
                    + "".join(f"{c['x'][k]:.15e} {c['y'][k]:.15e} 0 {vector[k, 0]:.15e} "
                              f"{vector[k, 1]:.15e} 0\n" for k in order))
-    np.testing.assert_allclose(read_su2_sensitivity(tec, naca, "airfoil")[1], naca_sens[1], rtol=1e-13,
-                               atol=1e-14)
+    np.testing.assert_allclose(read_su2_sensitivity(tec, naca, "airfoil", config=NACA_CFG)[1], naca_sens[1],
+                               rtol=1e-13, atol=1e-14)
 
 
 def test_discrete_adjoint_file_prefers_the_vector_columns(naca, naca_reference, tmp_path):
@@ -287,10 +396,11 @@ def test_discrete_adjoint_file_prefers_the_vector_columns(naca, naca_reference, 
     path.write_text('"PointID","x","y","Sensitivity_x","Sensitivity_y","Surface_Sensitivity"\n' + "".join(
         f"{nodes[k]}, {c['x'][k]:.16e}, {c['y'][k]:.16e}, {V[k, 0]:.16e}, {V[k, 1]:.16e}, {s[k]:.16e},\n"
         for k in range(len(nodes))))
-    np.testing.assert_array_equal(read_su2_sensitivity(path, naca, "airfoil")[1], V)
-    np.testing.assert_array_equal(read_su2_sensitivity(path, naca, "airfoil", field="vector")[1], V)
+    np.testing.assert_array_equal(read_su2_sensitivity(path, naca, "airfoil", config=NACA_CFG)[1], V)
+    np.testing.assert_array_equal(
+        read_su2_sensitivity(path, naca, "airfoil", config=NACA_CFG, field="vector")[1], V)
     # the normal column recovers the normal part of the vector
-    normal_part = read_su2_sensitivity(path, naca, "airfoil", field="normal")[1]
+    normal_part = read_su2_sensitivity(path, naca, "airfoil", config=NACA_CFG, field="normal")[1]
     unit = N / np.linalg.norm(N, axis=1, keepdims=True)
     np.testing.assert_allclose(normal_part, np.einsum("ij,ij->i", V, unit)[:, None] * unit, atol=1e-12)
 
@@ -371,11 +481,14 @@ def test_3d_wall_normals_and_areas(tets, tmp_path):
     path.write_text('"PointID","x","y","z","Surface_Sensitivity"\n' + "".join(
         f"{indices[k]},{x[k, 0]:.17g},{x[k, 1]:.17g},{x[k, 2]:.17g},{s[k]:.17g}\n"
         for k in range(len(s))[::-1]))
-    got, dFdx = read_su2_sensitivity(path, mesh, "wall")
+    got, dFdx = read_su2_sensitivity(path, mesh, "wall", normal="integrated")
     np.testing.assert_array_equal(got, indices)
     np.testing.assert_allclose(dFdx, s[:, None] * normals, rtol=1e-15, atol=1e-15)
-    np.testing.assert_allclose(read_su2_sensitivity(path, mesh, "wall", match="coordinates")[1], dFdx,
-                               rtol=0, atol=0)
+    np.testing.assert_allclose(read_su2_sensitivity(path, mesh, "wall", normal="integrated",
+                                                    match="coordinates")[1], dFdx, rtol=0, atol=0)
+    # a density per unit area: times the vertex area, h^2 inside a face of the wall
+    density = read_su2_sensitivity(path, mesh, "wall", normal="density")[1]
+    np.testing.assert_allclose(density[face_interior], 0.25 * dFdx[face_interior], rtol=1e-14, atol=1e-15)
 
 
 # ---------------------------------------------------------------- plain arrays
@@ -422,41 +535,43 @@ def wall_csv(naca, tmp_path):
 
 def test_bad_files_name_file_line_and_column(naca, rae, wall_csv):
     write, header, rows = wall_csv
-    read_su2_sensitivity(write(), naca, "airfoil")  # the unedited wall rows read fine
+    read_su2_sensitivity(write(), naca, "airfoil", config=NACA_CFG)  # the unedited wall rows read fine
     missing = r"edited\.csv: 1 of the 200 wall nodes have no row \(e\.g\. node 17 at \["
     with pytest.raises(ValueError, match=missing):
-        read_su2_sensitivity(write(body=rows[:17] + rows[18:]), naca, "airfoil")
+        read_su2_sensitivity(write(body=rows[:17] + rows[18:]), naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match=r"lines 6 and 202 are both wall node 4 \(PointID\); duplicate"):
-        read_su2_sensitivity(write(body=rows + [rows[4]]), naca, "airfoil")
+        read_su2_sensitivity(write(body=rows + [rows[4]]), naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match=r"lines 6 and 202 are both wall node 4 \(nearest node\)"):
-        read_su2_sensitivity(write(body=rows + [rows[4]]), naca, "airfoil", match="coordinates")
+        read_su2_sensitivity(write(body=rows + [rows[4]]), naca, "airfoil", config=NACA_CFG,
+                             match="coordinates")
     nan = rows[:9] + [rows[9].rsplit(",", 1)[0] + ", nan"] + rows[10:]
     with pytest.raises(ValueError, match=r"line 11, column 'Surface_Sensitivity' is nan"):
-        read_su2_sensitivity(write(body=nan), naca, "airfoil")
+        read_su2_sensitivity(write(body=nan), naca, "airfoil", config=NACA_CFG)
     junk = rows[:9] + [rows[9].replace(",", ", abc,", 1)] + rows[10:]
     with pytest.raises(ValueError, match=r"line 11, column 'x': 'abc' is not a number"):
-        read_su2_sensitivity(write(body=junk), naca, "airfoil")
+        read_su2_sensitivity(write(body=junk), naca, "airfoil", config=NACA_CFG)
     short = rows[:9] + [rows[9].split(",", 3)[0]] + rows[10:]
     with pytest.raises(ValueError, match=r"line 11 has 1 values, too few for column 'x'"):
-        read_su2_sensitivity(write(body=short), naca, "airfoil")
+        read_su2_sensitivity(write(body=short), naca, "airfoil", config=NACA_CFG)
     renamed = write(header='"PointID","x","y","A","B","C","D","Sens_x","Sens_y","Surface_Sens"')
     with pytest.raises(ValueError, match=r"no sensitivity columns: expected Sensitivity_x/y or Surface_Sens.*"
                                          r"the file has \['PointID', 'x'"):
-        read_su2_sensitivity(renamed, naca, "airfoil")
+        read_su2_sensitivity(renamed, naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match=r"no 'PointID' column \(match='point_id'\)"):
-        read_su2_sensitivity(write(header=header.replace("PointID", "Id")), naca, "airfoil", match="point_id")
+        read_su2_sensitivity(write(header=header.replace("PointID", "Id")), naca, "airfoil", config=NACA_CFG,
+                             match="point_id")
     moved = rows[:3] + [rows[3].replace(rows[3].split(",")[1], " 0.5", 1)] + rows[4:]
     with pytest.raises(ValueError, match=r"line 5: PointID 3 is at \[0\.5, .*from that mesh node"):
-        read_su2_sensitivity(write(body=moved), naca, "airfoil")
+        read_su2_sensitivity(write(body=moved), naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match=r"line 5: the point \[0\.5, .* from the nearest mesh node"):
-        read_su2_sensitivity(write(body=moved), naca, "airfoil", match="coordinates")
+        read_su2_sensitivity(write(body=moved), naca, "airfoil", config=NACA_CFG, match="coordinates")
     with pytest.raises(ValueError, match=r"rae2822\.csv: line 5235: PointID 5233 is not a node of this"):
-        read_su2_sensitivity(RAE_ADJ, naca, "airfoil")  # the wrong mesh
+        read_su2_sensitivity(RAE_ADJ, naca, "airfoil", config=NACA_CFG)  # the wrong mesh
     with pytest.raises(ValueError, match=r"vector sensitivity columns are all zero on the wall but "
                                          r"'Surface_Sensitivity' is not"):
-        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", field="vector")
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG, field="vector")
     with pytest.raises(ValueError, match=r"no 'Sensitivity_x' column \(field='vector'\)"):
-        read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", field="vector")
+        read_su2_sensitivity(RAE_ADJ, rae, "AIRFOIL", config=RAE_CFG, field="vector")
 
 
 def test_bad_dat_and_array_files(naca, naca_sens, tmp_path):
@@ -465,12 +580,12 @@ def test_bad_dat_and_array_files(naca, naca_sens, tmp_path):
     dat = tmp_path / "surface_sensitivity.dat"
     dat.write_text("".join(f"{a} {b} 0 {u} {v} 1.5\n" for (a, b), (u, v) in zip(x, dFdx)))
     with pytest.raises(ValueError, match=r"line 1: dJ/dz is 1.5 but the mesh is 2-D"):
-        read_su2_sensitivity(dat, naca, "airfoil")
+        read_su2_sensitivity(dat, naca, "airfoil", config=NACA_CFG)
     dat.write_text("".join(f"{a} {b} {u}\n" for (a, b), (u, _) in zip(x, dFdx)))
     with pytest.raises(ValueError, match=r"has 4 \(x y dJ/dx dJ/dy\) or 6 \(with z\) values, line 1 has 3"):
-        read_su2_sensitivity(dat, naca, "airfoil")
+        read_su2_sensitivity(dat, naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match="match='point_id' but the file has no PointID column"):
-        read_su2_sensitivity(dat, naca, "airfoil", match="point_id")
+        read_su2_sensitivity(dat, naca, "airfoil", config=NACA_CFG, match="point_id")
     np.save(tmp_path / "bad.npy", np.zeros((5, 3)))
     with pytest.raises(ValueError, match=r"bad\.npy: expected an \(n, 4\) array"):
         read_sensitivity(tmp_path / "bad.npy", naca, "airfoil")
@@ -495,17 +610,17 @@ def test_bad_dat_and_array_files(naca, naca_sens, tmp_path):
 
 def test_argument_errors(naca, tmp_path):
     with pytest.raises(FileNotFoundError, match="no such file"):
-        read_su2_sensitivity(tmp_path / "none.csv", naca, "airfoil")
+        read_su2_sensitivity(tmp_path / "none.csv", naca, "airfoil", config=NACA_CFG)
     with pytest.raises(ValueError, match=r"marker must be one of \['airfoil', 'farfield'\], got 'wall'"):
         read_su2_sensitivity(NACA_ADJ, naca, "wall")
     with pytest.raises(ValueError, match="marker must be a marker name or a non-empty list"):
         read_su2_sensitivity(NACA_ADJ, naca, [])
     with pytest.raises(ValueError, match=r"field must be one of \['auto', 'vector', 'normal'\]"):
-        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", field="normals")
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG, field="normals")
     with pytest.raises(ValueError, match=r"match must be one of"):
-        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", match="id")
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG, match="id")
     with pytest.raises(ValueError, match="tolerance must be a finite distance"):
-        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", tolerance=-1.0)
+        read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG, tolerance=-1.0)
     with pytest.raises(TypeError, match="mesh must be a jaxmorph.io.Mesh or the path"):
         read_su2_sensitivity(NACA_ADJ, naca.points, "airfoil")
     with pytest.raises(ValueError, match="dFdx must have the shape of points"):

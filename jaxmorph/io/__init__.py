@@ -29,6 +29,9 @@ from ._step import LENGTH_UNITS as LENGTH_UNITS
 from ._step import read_iges as read_iges
 from ._step import read_step as read_step
 from ._step import write_step as write_step
+from ._su2_convention import SU2Convention as SU2Convention
+from ._su2_convention import read_su2_config as read_su2_config
+from ._su2_convention import su2_convention as su2_convention
 from ._surface_grid import SurfaceGrid as SurfaceGrid
 from ._surface_grid import read_plot3d as read_plot3d
 from ._surface_grid import read_su2_markers as read_su2_markers

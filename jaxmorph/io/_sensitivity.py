@@ -47,68 +47,48 @@ duplicate rows, rows that match no node, NaNs, non-numeric entries and
 missing columns raise ``ValueError`` naming the file and the line / column.
 The default tolerance is 1e-7 times the diagonal of the mesh's bounding box.
 
-SU2's ``Surface_Sensitivity``: convention and sign
---------------------------------------------------
+SU2's ``Surface_Sensitivity``: storage and sign
+-----------------------------------------------
 ``Surface_Sensitivity`` (legacy name ``Sensitivity``) is a *normal*
-sensitivity, one number :math:`s_i` per wall node.  It is the derivative of F
-with respect to a displacement :math:`\alpha_i` of node i along the unit
-normal pointing **out of the flow domain** (into the body for an airfoil or
-a wing), and it already carries the node's share of the wall length / area:
+sensitivity, one number :math:`s_i` per wall node.  It is the derivative of
+F with respect to a displacement :math:`\alpha_i = \hat n_i\cdot\delta x_i`
+of node i along the unit normal :math:`\hat n_i` pointing **out of the flow
+domain** (into the body for an airfoil or a wing).  So a positive
+:math:`s_i` means F grows when the wall at node i moves into the body.
 
-.. math::  \delta F \approx \sum_i s_i\,\alpha_i,\qquad
-           \alpha_i = \hat n_i\cdot\delta x_i,\qquad
-           \frac{dF}{dx_i} = s_i\,\hat n_i ,
+SU2 stores it in two ways under the same column name, decided by the SU2
+writer and not by the solver (the evidence, from SU2's source and from the
+two restarts in the tests, is in the notes of ``_su2_convention.py``):
 
-with :math:`\hat n_i` the unit normal out of the flow domain and **no further
-factor of length or area**.  So a positive :math:`s_i` means F grows when the
-wall at node i moves into the body (away from the fluid).
+* ``normal="integrated"``: :math:`dF/dx_i = s_i \hat n_i`.  The value
+  already carries the node's share of the wall length / area.  SU2 7 and
+  later write this in every file, and so does SU2 6's ``surface_adjoint.csv``.
+* ``normal="density"``: :math:`dF/dx_i = s_i |N_i| \hat n_i`, a value per
+  unit length / area.  :math:`|N_i|` is the length of the node's median-dual
+  normal, which SU2 calls the vertex area.  SU2 6 and earlier write this in
+  restart and solution files.
 
-Where this comes from (SU2 source, versions 3 to 8):
+A file read through its normal column therefore needs ``config=`` (the
+run's ``.cfg``, from which `su2_convention` decides) or ``normal=``.  With
+neither, the reader raises a ``ValueError`` that says why; it never guesses.
 
-* SU2 stores at every boundary vertex a normal whose length is the vertex's
-  dual face area and which points *into* the flow domain: the boundary
-  conditions negate it "for outward convention" before computing fluxes, the
-  far-field uses ``UnitNormal = -Normal/Area`` as the outward normal, and the
-  Hicks-Henne deformation tells the upper side of an airfoil by
-  ``Normal[1] > 0``.
-* Continuous adjoint (``CAdjEulerSolver::Inviscid_Sensitivity``): the
-  stored value is the local shape-derivative density times that dual area,
-  ``CSensitivity = (...) * Area * scale * factor``, and it is written to the
-  output unchanged as ``Surface_Sensitivity`` (``LoadSurfaceData``).
-* Discrete adjoint (``CDiscAdjSolver::SetSurface_Sensitivity``):
-  ``CSensitivity = -(Normal . dJ/dx) / |Normal|``, the nodal derivative
-  ``Sensitivity_x/y/z`` projected on the unit normal out of the domain, again
-  without area.
-* SU2_DOT (``SetProjection_FD``) turns it into a design gradient as
-  ``sum(Sensitivity * dalpha)`` with ``dalpha = -(Normal/|Normal|) . dx``,
-  i.e. exactly the formula above.
+Where the sign comes from: SU2 stores at every boundary vertex a normal whose
+length is the vertex's dual area and which points *into* the flow domain.
+SU2_DOT (``SetProjection_FD``) turns the surface file into a design gradient
+as ``sum(Sensitivity * dalpha)`` with ``dalpha = -(Normal/|Normal|) . dx``,
+which is exactly the integrated formula above.  The discrete adjoint's
+``Surface_Sensitivity`` is its nodal derivative projected on the same unit
+normal (integrated).  Its ``Sensitivity_x/y/z`` columns are dF/dx itself.
 
-Checked numerically on the continuous-adjoint drag file of the NACA 0012
-Euler case (M 0.8, AoA 1.25 deg, 200 wall nodes; ``tests/test_sensitivity_io.py``):
-the sum of its 200 ``Surface_Sensitivity`` values, 0.726250, is minus SU2's
-own ``Sens_Geo`` for that case in SU2's regression tests (-0.726250), so the
-column is SU2's ``CSensitivity`` as stored; and
-:math:`\sum_i s_i \hat n_i\cdot\delta x_i` for SU2's 38 Hicks-Henne bumps
-reproduces SU2's converged finite-difference drag gradient for them
-(``of_grad_findiff_1E-3.plt`` in su2code/TestCases) with correlation 0.98,
-least-squares scale 1.02 and 23 % relative L2 error; for the bumps at
-x >= 0.25 the error is 9.5 % (correlation 0.996): the difference sits at the
-leading edge, where a continuous adjoint on this coarse grid is least
-accurate.  The opposite normal gives the opposite sign;
-multiplying once more by the node lengths makes the gradient ~80 times too
-small.
-
-Such a continuous-adjoint file also has ``Sensitivity_x/y`` columns, all
-zero (SU2 fills them only in discrete-adjoint runs).  ``field="auto"``
-therefore uses the vector columns only where they are not all zero on the
-wall, and falls back to ``Surface_Sensitivity`` otherwise.  The vector built
-from a normal sensitivity has no tangential part: to first order a
-tangential motion of wall nodes does not change the shape.
+A continuous-adjoint file also has ``Sensitivity_x/y`` columns, all zero
+(SU2 fills them only in discrete-adjoint runs).  ``field="auto"`` therefore
+uses the vector columns only where they are not all zero on the wall, and
+falls back to ``Surface_Sensitivity`` otherwise.  The vector built from a
+normal sensitivity has no tangential part: to first order, a tangential
+motion of the wall nodes does not change the shape.
 
 :func:`wall_normals` gives the unit normals out of the flow domain and the
-node lengths / areas it uses; a normal sensitivity given as a *density* per
-unit length / area (not SU2's convention) turns into a vector as
-``(s * areas)[:, None] * normals``.
+node lengths / areas (half the adjacent edges), which weight wall norms.
 """
 
 from __future__ import annotations
@@ -123,6 +103,7 @@ import numpy as np
 
 from ._files import atomic_output
 from ._mesh import Mesh, read_mesh
+from ._su2_convention import NORMALS, read_su2_config, su2_convention
 
 __all__ = ["read_sensitivity", "read_su2_sensitivity", "wall_normals", "write_sensitivity"]
 
@@ -228,6 +209,16 @@ def wall_normals(mesh, marker) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     mesh = _as_mesh(mesh)
     names = _marker_names(mesh, marker)
+    nodes, total, areas = _vertex_normals(mesh, names)
+    return nodes, total / np.linalg.norm(total, axis=1)[:, None], areas
+
+
+def _vertex_normals(mesh: Mesh, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wall nodes, their median-dual normal vectors N_i (out of the domain) and their piece-area sums.
+
+    |N_i| is SU2's vertex area; the piece-area sum (half the adjacent edges in
+    2-D) equals it on a smooth wall and exceeds it where the wall turns.
+    """
     nodes = _wall_nodes(mesh, names)
     vectors, elements = _piece_vectors(mesh, names)
     total = np.zeros_like(mesh.points)
@@ -244,7 +235,7 @@ def wall_normals(mesh, marker) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"marker {names[0] if len(names) == 1 else names!r}: the wall normal at node {i} "
             f"({mesh.points[i]}) vanishes (its elements' normals cancel)"
         )
-    return nodes, total[nodes] / norm[:, None], areas[nodes]
+    return nodes, total[nodes], areas[nodes]
 
 
 def _piece_vectors(mesh: Mesh, names: tuple[str, ...]):
@@ -555,10 +546,13 @@ def read_su2_sensitivity(
     mesh,
     marker,
     *,
+    config=None,
+    normal: str | None = None,
     tolerance: float | None = None,
     field: str = "auto",
     match: str = "auto",
-) -> tuple[np.ndarray, np.ndarray]:
+    return_convention: bool = False,
+):
     r"""Read an SU2 adjoint file as wall-node indices and dF/dx.
 
     Args:
@@ -568,15 +562,26 @@ def read_su2_sensitivity(
         mesh: the `Mesh` the file was computed on, or the path of its mesh
             file (``.su2``, or any `read_mesh` format).
         marker: the wall marker name, or a list of names.
+        config: the SU2 ``.cfg`` of the adjoint run (path).  Needed, or
+            ``normal``, when the file's dF/dx comes from its normal column:
+            SU2 stores that column integrated over each node's dual area or
+            as a density depending on the writer (`su2_convention` and the
+            module notes of ``_su2_convention.py``).  With a config, the
+            file's header decides when it names its writer, else the
+            config's SU2 version (``SOLVER=``: 7 and later,
+            ``PHYSICAL_PROBLEM=``: 6 and earlier).
+        normal: ``"integrated"`` (:math:`dF/dx_i = s_i \hat n_i`) or
+            ``"density"`` (:math:`dF/dx_i = s_i |N_i| \hat n_i`, with
+            :math:`|N_i|` the vertex's dual length / area): the same choice
+            made explicitly; it wins over ``config``.
         tolerance: largest distance between a row's coordinates and its mesh
             node; default 1e-7 times the mesh's bounding-box diagonal.
         field: which columns give dF/dx.  ``"vector"``: ``Sensitivity_x/y/z``
             (or ``dJ/dx ...``, legacy ``x_Sens ...``), taken as dF/dx as is.
             ``"normal"``: ``Surface_Sensitivity`` (legacy ``Sensitivity``)
-            :math:`s_i`, turned into :math:`dF/dx_i = s_i \hat n_i` with the
-            unit wall normal :math:`\hat n_i` pointing **out of the flow
-            domain** (into the body) and no length / area factor: SU2's
-            convention, see the module notes for the evidence.  ``"auto"``
+            :math:`s_i` along the unit wall normal :math:`\hat n_i`
+            pointing **out of the flow domain** (into the body), stored as
+            ``config`` / ``normal`` say.  ``"auto"``
             (default): the vector columns where they exist and are not all
             zero on the wall, else the normal column (continuous-adjoint
             files carry all-zero ``Sensitivity_x/y``).
@@ -584,11 +589,14 @@ def read_su2_sensitivity(
             coordinates, if present, are checked against the mesh),
             ``"coordinates"`` (nearest mesh node within ``tolerance``) or
             ``"auto"`` (``PointID`` when the file has it).
+        return_convention: also return the `SU2Convention` used for the
+            normal column (None when the vector columns were read).
 
     Returns:
         ``(indices, dFdx)``: the (n,) node numbers of the marker(s), sorted
         as `Mesh.marker_nodes` gives them, and (n, dim) float64 dF/dx with
-        :math:`\delta F \approx \sum_i dF/dx_i \cdot \delta x_i`.
+        :math:`\delta F \approx \sum_i dF/dx_i \cdot \delta x_i`;
+        ``(indices, dFdx, convention)`` with ``return_convention=True``.
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
@@ -596,11 +604,17 @@ def read_su2_sensitivity(
             that matches no node or a node that has no row, duplicate rows,
             NaN or non-numeric entries (file, line and column are named),
             ``field="vector"`` on a file whose vector columns are all zero
-            while its normal column is not, or unknown ``field`` / ``match``.
+            while its normal column is not, unknown ``field`` / ``match`` /
+            ``normal``, or a normal sensitivity read with neither ``config``
+            nor ``normal`` (the message says why the file cannot tell).
     """
     path = _as_path(path, "path")
     _check_choice(field, _FIELDS, "field")
     _check_choice(match, _MATCHES, "match")
+    if normal is not None:
+        _check_choice(normal, NORMALS, "normal")
+    if config is not None:
+        read_su2_config(config)  # a missing or empty configuration is named even for a vector file
     mesh = _as_mesh(mesh)
     names = _marker_names(mesh, marker)
     nodes = _wall_nodes(mesh, names)
@@ -610,7 +624,8 @@ def read_su2_sensitivity(
     roles = _roles(table.names) if table.names else {}
     named = table.names is not None and bool({"normal", "vx", "vy", "point_id"} & set(roles))
     if not named:
-        return _read_positional(table, mesh, nodes, tolerance, match, "surface_sensitivity.dat")
+        found = _read_positional(table, mesh, nodes, tolerance, match, "surface_sensitivity.dat")
+        return (*found, None) if return_convention else found
 
     def need(role_list, why):
         absent = [r for r in role_list if r not in roles]
@@ -653,20 +668,26 @@ def read_su2_sensitivity(
     if vector is not None and dim == 2 and "vz" in column:
         vector = _vector_2d(path, np.column_stack([vector, column["vz"][rows]]), table.numbers[rows],
                             table.names[roles["vz"]])
-    normal = column["normal"][rows] if "normal" in column else None
+    s_normal = column["normal"][rows] if "normal" in column else None
     use_vector = field == "vector" or (
-        field == "auto" and vector is not None and (normal is None or np.any(vector != 0))
+        field == "auto" and vector is not None and (s_normal is None or np.any(vector != 0))
     )
     if use_vector:
-        if field == "vector" and normal is not None and not np.any(vector) and np.any(normal):
+        if field == "vector" and s_normal is not None and not np.any(vector) and np.any(s_normal):
             raise ValueError(
                 f"{path}: the vector sensitivity columns are all zero on the wall but "
                 f"{table.names[roles['normal']]!r} is not (a continuous-adjoint file); use field='normal' "
                 "or 'auto'"
             )
-        return nodes, np.ascontiguousarray(vector, dtype=np.float64)
-    _, normals, _ = wall_normals(mesh, names)  # the same sorted nodes
-    return nodes, normal[:, None] * normals
+        vector = np.ascontiguousarray(vector, dtype=np.float64)
+        return (nodes, vector, None) if return_convention else (nodes, vector)
+    convention = su2_convention(path, names=table.names, config=config, normal=normal,
+                                whole_mesh=len(table.lines) >= len(mesh.points))
+    _, vertex, _ = _vertex_normals(mesh, names)  # the same sorted nodes
+    length = np.linalg.norm(vertex, axis=1)
+    factor = length if convention.normal == "density" else np.ones_like(length)
+    dFdx = (s_normal * factor / length)[:, None] * vertex
+    return (nodes, dFdx, convention) if return_convention else (nodes, dFdx)
 
 
 def _read_positional(table: _Table, mesh: Mesh, nodes, tolerance, match, what: str):
