@@ -10,6 +10,7 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._compile_cache import enable_compilation_cache as enable_compilation_cache  # noqa: E402
 from .brep import BRep as BRep  # noqa: E402
 from .brep import ContinuityReport as ContinuityReport  # noqa: E402
 from .brep import continuity as continuity  # noqa: E402
@@ -53,6 +54,7 @@ __all__ = [
     "__version__",
     "check_gradient",
     "continuity",
+    "enable_compilation_cache",
     "morph_brep",
     "project_surface_grid",
     "read_iges",
