@@ -164,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, default=None, help="largest accepted relative error")
     p.add_argument("--g0-tolerance", dest="g0_tolerance", type=float, default=None,
                    help="largest accepted G0 gap of the morphed model, relative to its diagonal")
+    for command in sub.choices.values():
+        command.add_argument("--no-cache", dest="no_cache", action="store_true",
+                             help="do not use the compilation cache (also: JAXMORPH_CACHE_DIR=off)")
     return parser
 
 
@@ -174,6 +177,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if not args.no_cache:  # before any compile: load what earlier runs compiled
+            import jaxmorph
+
+            jaxmorph.enable_compilation_cache()
         return args.func(args)
     except (OSError, ValueError) as exc:
         print(f"jaxmorph {args.command}: error: {exc}", file=sys.stderr)
