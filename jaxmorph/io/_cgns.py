@@ -307,7 +307,10 @@ def read_cgns(path) -> CgnsGrid:
     """Read every base and zone of a CGNS file (see the module notes)."""
     path = Path(path)
     with _open(path) as f:
-        bases = f.by_label(f.root, "CGNSBase_t")
+        try:
+            bases = f.by_label(f.root, "CGNSBase_t")
+        except ValueError:  # an HDF5 file without the CGNS node attributes
+            bases = []
         if not bases:
             raise ValueError(f"{path}: no CGNSBase_t node (an HDF5/ADF file, but not a CGNS grid)")
         cell_dim = phys_dim = 0
