@@ -82,7 +82,9 @@ _SECTIONS = {
     "grid": {"surface", "marker", "cache", "volume", "volume_marker"},
     "outputs": {"dir", "step", "surface_grid", "volume_grid", "report", "gradient"},
     "check": {"tolerance", "step", "g0_tolerance", "dofs", "output"},
+    "gradient": {"su2_config", "normal"},
 }
+_NORMALS = ("density", "integrated")
 _OUTPUT_DEFAULTS = {"step": "morphed.step", "surface_grid": "surface.vtu", "volume_grid": "volume.vtu",
                     "report": "report.json", "gradient": "gradient.csv"}
 
@@ -187,6 +189,8 @@ class Case:
         fixed, deformable, repair, g0_gamma, g0_lead: the model settings (face
             numbers, "g0", `jaxmorph.G0Repair`'s ``gamma`` and ``lead`` ...).
         surface, marker, volume, volume_marker, cache: grid files (Paths or None).
+        su2_config, normal: how ``gradient`` reads SU2's ``Surface_Sensitivity``
+            (the run's ``.cfg``, or "density" / "integrated"; None when unset).
         outputs: output name -> Path (``dir``, ``step``, ``surface_grid``, ...).
         check: the ``[check]`` settings.
     """
@@ -210,6 +214,8 @@ class Case:
     volume: Path | None = None
     volume_marker: str | None = None
     cache: Path | None = None
+    su2_config: Path | None = None
+    normal: str | None = None
     outputs: dict = field(default_factory=dict)
     check: dict = field(default_factory=dict)
 
@@ -298,7 +304,8 @@ class Case:
         return self.outputs[name]
 
     def inputs(self) -> list[Path]:
-        return [p for p in (self.path, self.model_step, self.surface, self.volume) if p is not None]
+        return [p for p in (self.path, self.model_step, self.surface, self.volume, self.su2_config)
+                if p is not None]
 
 
 def _shown(value) -> str:
@@ -417,6 +424,14 @@ def load_case(path, *, out_dir=None) -> Case:
         if case.volume is not None and case.surface is None and case.volume_marker is None:
             raise case.error("grid.volume_marker", "missing: the wall marker of the volume grid "
                              "(its nodes are the surface grid) is required without grid.surface")
+
+    # [gradient]
+    gradient = case.get(data, "", "gradient", "table", {})
+    case.unknown_keys(gradient, "gradient", _SECTIONS["gradient"])
+    case.su2_config = case.file(gradient, "gradient", "su2_config", required=False)
+    case.normal = case.get(gradient, "gradient", "normal", "str", None)
+    if case.normal is not None and case.normal not in _NORMALS:
+        raise case.error("gradient.normal", f"must be one of {list(_NORMALS)}, got {case.normal!r}")
 
     # [outputs]
     outputs = case.get(data, "", "outputs", "table", {})

@@ -104,7 +104,10 @@ def _project(args: argparse.Namespace) -> int:
 def _gradient(args: argparse.Namespace) -> int:
     from ._run import run_gradient
 
-    r = run_gradient(_load(args), args.sensitivity, marker=args.marker, out=args.out, progress=not args.quiet)
+    r = run_gradient(_load(args), args.sensitivity, marker=args.marker, out=args.out, progress=not args.quiet,
+                     su2_config=args.su2_config, normal=args.normal)
+    if r.get("convention"):
+        print(f"Surface_Sensitivity read as {r['convention']['normal']}: {r['convention']['reason']}")
     width = max(len(n) for n in r["names"])
     for name, g in zip(r["names"], r["dFdb"]):
         print(f"  {name:{width}s}  {g: .10e}")
@@ -157,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dF/dx on the surface grid: SU2 surface_adjoint.csv / .dat, .npy, .npz, or text")
     p.add_argument("--marker", default=None, help="wall marker of the sensitivity (default: the grid's)")
     p.add_argument("--out", default=None, help="output .csv or .json (default: [outputs] gradient)")
+    p.add_argument("--su2-config", dest="su2_config", default=None,
+                   help="the SU2 .cfg of the adjoint run: decides how Surface_Sensitivity is stored "
+                        "(default: [gradient] su2_config)")
+    p.add_argument("--normal", choices=("density", "integrated"), default=None,
+                   help="Surface_Sensitivity per unit length/area (density) or already integrated over "
+                        "each node's dual area (default: [gradient] normal, else from --su2-config)")
     p = case_command("check", "AD against finite differences and a continuity report (exit 1 on failure)",
                      _check)
     p.add_argument("--dofs", default=None, help="comma-separated design variables to check (default all)")

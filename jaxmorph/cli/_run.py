@@ -76,6 +76,11 @@ def read_grids(case: Case) -> Grids | None:
         for t, c in volume.markers[marker].items():
             cells[t] = renumber[c]
         mesh, ids = volume, wall
+    if nodes.shape[1] == 2:  # a 2-D mesh's wall: the model is a section extruded through z = 0
+        if volume is not None:
+            raise case.error("grid.volume", "a 2-D volume grid cannot follow a 3-D model; leave grid.volume "
+                             "out (the 2-D wall is taken at z = 0)")
+        nodes = np.column_stack([nodes, np.zeros(len(nodes))])
     if volume is not None and nodes.shape[0] != wall.size:
         raise case.error("grid.volume_marker", f"the volume grid's wall has {wall.size} nodes, the "
                          f"surface grid {nodes.shape[0]}: they must be the same nodes")
@@ -341,13 +346,17 @@ def run_project(case: Case, *, force: bool = False, progress: bool = True) -> di
             "max_residual": float(np.max(grid.residual)), "timings_s": stage.timings}
 
 
-def read_dfdx(case: Case, grids: Grids, path, marker=None) -> np.ndarray:
+def read_dfdx(case: Case, grids: Grids, path, marker=None, *, su2_config=None, normal=None,
+              report: dict | None = None) -> np.ndarray:
     """dF/dx (N, 3) on the case's surface-grid nodes from a sensitivity file.
 
     ``.npy`` / ``.npz`` and plain text with columns ``x y z`` and the three
     components go through `jaxmorph.read_sensitivity`; files with SU2 column
     names (``PointID``, ``Sensitivity_x``, ``Surface_Sensitivity``, ...) and
-    ``.dat`` files through `jaxmorph.read_su2_sensitivity`.
+    ``.dat`` files through `jaxmorph.read_su2_sensitivity`, with ``su2_config``
+    / ``normal`` (default: the case's ``[gradient]`` keys) deciding how a
+    normal sensitivity is stored; ``report`` (a dict) gets the decision under
+    ``"convention"``.  A 2-D mesh's dF/dx gets a zero z component.
     """
     from .. import io
 
@@ -360,8 +369,18 @@ def read_dfdx(case: Case, grids: Grids, path, marker=None) -> np.ndarray:
         with open(path, encoding="utf-8", errors="replace") as f:
             head = "".join(f.readline() for _ in range(5)).lower()
         su2 = path.suffix.lower() == ".dat" or any(w in head for w in ("pointid", "sensitivity", "point\""))
-    reader = io.read_su2_sensitivity if su2 else io.read_sensitivity
-    indices, values = reader(path, grids.mesh, marker)
+    su2_config = su2_config if su2_config is not None else case.su2_config
+    normal = normal if normal is not None else case.normal
+    if su2:
+        indices, values, decision = io.read_su2_sensitivity(path, grids.mesh, marker, config=su2_config,
+                                                            normal=normal, return_convention=True)
+        if report is not None and decision is not None:
+            report["convention"] = {"normal": decision.normal, "writer": decision.writer,
+                                    "reason": decision.reason}
+    else:
+        indices, values = io.read_sensitivity(path, grids.mesh, marker)
+    if values.shape[1] < grids.nodes.shape[1]:  # a 2-D mesh: the model's section plane is z = 0
+        values = np.column_stack([values, np.zeros(len(values))])
     out = np.zeros_like(grids.nodes)
     if grids.node_ids is None:
         out[indices] = values
@@ -374,8 +393,13 @@ def read_dfdx(case: Case, grids: Grids, path, marker=None) -> np.ndarray:
     return out
 
 
-def run_gradient(case: Case, sensitivity, *, marker=None, out=None, progress: bool = True) -> dict:
-    """``jaxmorph gradient``: dF/db = (dx/db)^T dF/dx, written as CSV or JSON with the DoF names."""
+def run_gradient(case: Case, sensitivity, *, marker=None, out=None, progress: bool = True,
+                 su2_config=None, normal=None) -> dict:
+    """``jaxmorph gradient``: dF/db = (dx/db)^T dF/dx, written as CSV or JSON with the DoF names.
+
+    ``su2_config`` / ``normal`` (``--su2-config`` / ``--normal``) override the
+    case's ``[gradient]`` keys for how SU2's ``Surface_Sensitivity`` is stored.
+    """
     if case.surface is None and case.volume is None:
         raise case.error("grid", "missing: `gradient` needs a [grid] (the nodes of the sensitivities)")
     target = Path(out).resolve() if out is not None else case.outputs["gradient"]
@@ -387,13 +411,15 @@ def run_gradient(case: Case, sensitivity, *, marker=None, out=None, progress: bo
     with Stages("jaxmorph gradient", 3, progress) as stage:
         with stage("setup_s", "setting up"):
             grids = read_grids(case)
-            dFdx = read_dfdx(case, grids, sensitivity, marker)
+            decided: dict = {}
+            dFdx = read_dfdx(case, grids, sensitivity, marker, su2_config=su2_config, normal=normal,
+                             report=decided)
             param = build(case, grids)
         with stage("gradient_s", "chaining dF/dx to dF/db (jax.vjp; compiles once)"):
             g = np.asarray(param.gradient(case.b, dFdx))
         with stage("write_s", "writing"):
             result = {"case": str(case.path), "sensitivity": str(sensitivity), "names": case.dof_names,
-                      "b": case.b.tolist(), "dFdb": g.tolist()}
+                      "b": case.b.tolist(), "dFdb": g.tolist(), **decided}
             if target.suffix.lower() == ".json":
                 text = json.dumps(result, indent=2)
             else:
