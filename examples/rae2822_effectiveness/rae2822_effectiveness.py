@@ -9,7 +9,11 @@ script computes the same six numbers with `jaxmorph` on data we have:
 * gradient: SU2's continuous-adjoint drag restart
   ``tests/data/solution_adj_cd_rae2822.csv`` on the RANS mesh
   ``tests/data/mesh_RAE2822_turb.su2`` (marker ``AIRFOIL``, 192 nodes), read
-  by `jaxmorph.io.read_su2_sensitivity` as dF/dx per wall node;
+  by `jaxmorph.io.read_su2_sensitivity` as dF/dx per wall node.  SU2 6 wrote
+  that restart, whose ``Surface_Sensitivity`` is a density per unit length:
+  the reader is told so by the run's configuration keys
+  (``tests/data/contadj_rans_rae2822_keys.cfg``) and multiplies each value
+  by the node's dual length (``jaxmorph/io/_su2_convention.py``);
 * geometry: ``tests/data/rae2822.dat`` fitted by two cubic NURBS curves
   (upper and lower side, common vertical tangent at the leading edge); the
   mesh's wall nodes are projected onto the fit once (they lie up to 1.7e-3
@@ -54,18 +58,23 @@ discrete L2 norm of the displacement along the wall, and with equal weights
 What differs from the paper
 ---------------------------
 The paper's gradient is its own adjoint at the case-6 conditions (M 0.725,
-2.92 deg, Re 6.5e6); ours is SU2's continuous adjoint (RANS-SA, frozen
-viscosity) at the SU2 test case's own conditions, whose surface sensitivity oscillates
-from node to node near the leading edge (x/c < 0.02 holds most of |g|^2).
-Free node movement can follow that oscillation, no smooth parameterization
-can, so our PE values are much lower than the paper's (when written: 0.20
-for NURBS-16 and 0.13 for RBF-8 with length weights, 0.29 and 0.19 with
-equal weights).  The report adds PE with the gradient set to zero at
-x/c < 0.01, 0.02, 0.05 as a diagnostic, not a result: the cutoffs were
-picked after looking at the data, and the values do not settle (NURBS-16:
-0.28, 0.65, 0.46), so the near match with the paper at 0.02 proves nothing.
-The fits, the handle placement and sigma, and the norm weights (the paper
-does not state them) differ too.
+2.92 deg, Re 6.5e6).  Ours is SU2's continuous adjoint (RANS-SA, frozen
+viscosity) at the SU2 test case's own conditions.  Chained through SU2's 38
+Hicks-Henne bumps, it reproduces SU2's finite-difference drag gradient
+(correlation 0.993, ``tests/test_sensitivity_io.py``).  Near the leading
+edge it still varies quickly from node to node (x/c < 0.02 holds 31 % of
+|g|^2).  Free node movement can follow that variation; no smooth
+parameterization can.  When written, NURBS-16 kept 0.40 with length weights
+and 0.60 with equal weights (paper 0.65), and RBF-8 kept 0.31 and 0.41
+(paper 0.55).  So RBF-8 / NURBS-16 is 0.78 and 0.68, against the paper's
+0.55 / 0.65 = 0.85.  The report also gives PE with the gradient set to zero
+at x/c < 0.01, 0.02, 0.05.  That is a diagnostic, not a result: the cutoffs
+were picked after looking at the data, and the values do not settle
+(NURBS-16 with lengths: 0.42, 0.73, 0.69).  The fits, the handle placement
+and sigma, and the norm weights (the paper does not state them) differ too.
+Before the reader learnt SU2 6's density storage, every figure here was
+computed from a gradient 83 times too large near the leading edge.  Those
+figures (NURBS-16 0.20, RBF-8 0.13) are withdrawn.
 
     python examples/rae2822_effectiveness/rae2822_effectiveness.py [--out rae2822-effectiveness]
 
@@ -103,6 +112,9 @@ FILES = {
     "adjoint": ("solution_adj_cd_rae2822.csv",
                 "su2code/TestCases, cont_adj_rans/rae2822/solution_adj_cd.csv "
                 "(continuous adjoint, drag, RANS-SA, frozen viscosity)"),
+    "config": ("contadj_rans_rae2822_keys.cfg",
+               "the keys of that adjoint run that say how its restart stores Surface_Sensitivity "
+               "(written by SU2 6: a density per unit length)"),
 }
 MARKER = "AIRFOIL"
 PAPER = {"NURBS-16": 0.65, "RBF-8": 0.55}
@@ -157,7 +169,7 @@ def load_case(sizes=(8, 9, 10)) -> Case:
             warnings.simplefilter("ignore")  # mesh nodes ~2e-3 chord off the fit: reported, not fatal
             grids[n] = project_curve_grid([upper.curve, lower.curve], marker.points, on_error="warn")
     mesh = read_mesh(DATA / FILES["mesh"][0])
-    ids, g = read_su2_sensitivity(DATA / FILES["adjoint"][0], mesh, MARKER)
+    ids, g = read_su2_sensitivity(DATA / FILES["adjoint"][0], mesh, MARKER, config=DATA / FILES["config"][0])
     ids_n, normals, lengths = wall_normals(mesh, MARKER)
     if not (np.array_equal(ids, marker.node_ids) and np.array_equal(ids_n, ids)):
         raise RuntimeError("the adjoint file, the wall normals and the surface grid list different nodes")
@@ -450,6 +462,10 @@ def main(argv=None, *, sweep: bool = True) -> Results:
         "pe": {name: {"n_dof": int(jacobians[name].shape[-1]),
                       "weights_boundary_lengths": v["lengths"], "weights_none": v["none"],
                       "paper": PAPER.get(name)} for name, v in pe.items()},
+        "ratio_rbf8_to_nurbs16": {
+            "weights_boundary_lengths": pe["RBF-8"]["lengths"] / pe["NURBS-16"]["lengths"],
+            "weights_none": pe["RBF-8"]["none"] / pe["NURBS-16"]["none"],
+            "paper": PAPER["RBF-8"] / PAPER["NURBS-16"]},
         "weights": {"boundary_lengths": "jaxmorph.io.wall_normals areas: half of each node's two wall edges",
                     "total_length": float(lengths.sum()), "min": float(lengths.min()),
                     "max": float(lengths.max()), "none": "all nodes weighted equally"},
@@ -464,7 +480,8 @@ def main(argv=None, *, sweep: bool = True) -> Results:
                 "chain_rule_check_max_abs": chain_error},
         "rbf_sweep": rbf_sweep,
         "gradient": {
-            "field": "Surface_Sensitivity * unit normal out of the flow domain (read_su2_sensitivity)",
+            "field": "Surface_Sensitivity (SU2 6 restart: a density) * the node's dual length * unit normal "
+                     "out of the flow domain (read_su2_sensitivity with the run's config keys)",
             "normal_component_range": [float(s.min()), float(s.max())],
             f"share_of_g2_at_x_below_{LE_CUTOFFS[1]}": float((s[near_le] ** 2).sum() / (s ** 2).sum()),
             f"share_of_g2_over_lengths_at_x_below_{LE_CUTOFFS[1]}":
@@ -499,6 +516,9 @@ def main(argv=None, *, sweep: bool = True) -> Results:
         r = v["range_over_subsets_lengths"]
         print(f"{name + ' (of 10)':<17}{2 * len(v['moving_indices_per_side']):>4}{v['lengths']:>14.3f}"
               f"{v['none']:>11.3f}   (lengths, any subset: {r['min']:.3f}-{r['max']:.3f})")
+    ratio = report["ratio_rbf8_to_nurbs16"]
+    print(f"RBF-8 / NURBS-16: {ratio['weights_boundary_lengths']:.2f} (lengths), {ratio['weights_none']:.2f} "
+          f"(none); paper {ratio['paper']:.2f}")
     share = report["gradient"][f"share_of_g2_at_x_below_{LE_CUTOFFS[1]}"]
     print(f"x/c < {LE_CUTOFFS[1]} holds {share:.0%} of |g|^2 (SU2's continuous adjoint oscillates there); "
           "the last column ignores it -- a diagnostic, see the module docstring")
