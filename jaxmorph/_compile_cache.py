@@ -7,7 +7,7 @@ one run are loaded, not compiled again, by the next.  The ``jaxmorph``
 command switches it on for every sub-command.
 
 What JAX does with the folder (read in jax's ``_src/compilation_cache.py``,
-``_src/lru_cache.py`` and ``_src/compiler.py``, jax 0.4.30 to 0.10):
+``_src/lru_cache.py`` and ``_src/compiler.py``, jax 0.10):
 
 - An entry is one file ``<key>-cache``: the zlib- (or zstd-) compressed
   serialized executable.  The key hashes the lowered module, the compile
@@ -22,6 +22,11 @@ What JAX does with the folder (read in jax's ``_src/compilation_cache.py``,
   can read a half-written entry (a warning and a recompile), and a process
   killed while writing leaves a truncated entry that JAX's ``put`` then never
   replaces (it skips keys that exist), so every later run warns and compiles.
+- A module with host callbacks is never written (``compiler._cache_write``):
+  ``eqx.error_if`` under the default ``EQX_ON_ERROR=raise``, ``lineax`` /
+  ``optimistix`` solves with ``throw=True``, ``jax.pure_callback``,
+  ``jax.debug.print`` all add one, so such a function compiles in every
+  process.
 
 So jaxmorph installs its own small file cache in JAX's place (`_AtomicFileCache`,
 same file names): an entry is written to a temporary file in the same folder
@@ -51,9 +56,12 @@ ENV_VAR = "JAXMORPH_CACHE_DIR"
 _OFF = {"off", "0", "false", "no", "none"}
 
 # Thresholds: jaxmorph compiles hundreds of small and mid-size functions
-# (0.02-2 s each on 2 cores); JAX's default writes only compiles of >= 1 s.
-# Loading an entry took ~2 ms (benchmarks/bench_first_use.py), less than
-# the smallest compile, so every compile is cached.
+# (251 cacheable ones in the demo, 0.02-8 s each on 2 cores); JAX's default
+# writes only compiles of >= 1 s.  Loading an entry took 5-8 ms on average
+# in the demo (benchmarks/bench_first_use.py), less than the smallest
+# compile: caching every compile saved 28.3 s of the first run's 29.6 s of
+# cacheable compiling, against 23.8 s at a 0.05 s threshold and 19.1 s at
+# JAX's 1 s default.
 MIN_COMPILE_TIME_SECS = 0.0
 # -1: no size floor, and stops JAX from raising it for the filesystem.
 MIN_ENTRY_SIZE_BYTES = -1
