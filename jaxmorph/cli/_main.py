@@ -186,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        if not args.no_cache:  # before any compile: load what earlier runs compiled
+        if not getattr(args, "no_cache", False):  # before any compile: load what earlier runs compiled
             import jaxmorph
 
             jaxmorph.enable_compilation_cache()
