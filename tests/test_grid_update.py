@@ -59,19 +59,17 @@ def _occ_distance(brep, faces, x) -> np.ndarray:
 
 
 def test_identity_on_the_reference(case, grid):
-    """On the reference model the update gives the feet: interior nodes exactly S(u, v)."""
+    """On the reference model the update gives the input nodes back (issue 21: to 1e-12 of the
+    grid's size, joint nodes included), and the nodes' feet S(u, v) are within their residual."""
     brep, mesh = case
     x = np.asarray(grid.update(brep))
+    assert np.linalg.norm(x - mesh.nodes, axis=1).max() <= 1e-12 * grid.size
     single = grid.n_faces == 1
     for f, face in enumerate(brep.faces):
         sel = single & (grid.face == f)
-        np.testing.assert_allclose(x[sel], np.asarray(face.surface.evaluate(grid.u[sel], grid.v[sel])),
-                                   rtol=0, atol=1e-14)
-    diag = float(brep.diagonal())
-    assert np.linalg.norm(x - mesh.nodes, axis=1)[single & ~grid.joint].max() <= 1e-9 * diag
-    # joint nodes take the average of their faces' feet: within the model's own gap at the edge
-    gap = max(grid.pair_distance[grid.pair_node == i].max() for i in np.flatnonzero(grid.joint))
-    assert np.linalg.norm(x - mesh.nodes, axis=1)[grid.joint].max() <= gap
+        foot = np.asarray(face.surface.evaluate(grid.u[sel], grid.v[sel]))
+        gap = np.linalg.norm(foot - mesh.nodes[sel], axis=1)
+        assert np.all(gap <= grid.residual[sel] * grid.size * (1 + 1e-9) + 1e-15 * grid.size)
     assert grid.changed_faces(brep) == ()
 
 

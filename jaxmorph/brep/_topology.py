@@ -77,11 +77,21 @@ def _colour(value) -> tuple[float, float, float] | None:
     return rgb
 
 
+def _tolerance(value) -> float:
+    value = float(value)
+    if not value >= 0.0:
+        raise ValueError(f"tolerance must be a non-negative length, got {value!r}")
+    return value
+
+
 class Face(eqx.Module):
     """A trimmed NURBS surface.
 
     ``name`` and ``colour`` (RGB in [0, 1], None when unset) are static
     labels, e.g. the face's name and surface colour in a STEP file.
+    ``tolerance`` is the CAD's own tolerance of the face (a length in the
+    model's unit, OCC's ``BRep_Tool.Tolerance`` when read from a file; 0:
+    unknown); the surface-grid projection accepts nodes that close to it.
     """
 
     surface: NurbsSurface
@@ -89,6 +99,7 @@ class Face(eqx.Module):
     reversed: bool = eqx.field(static=True, default=False)
     name: str = eqx.field(static=True, default="")
     colour: tuple[float, float, float] | None = eqx.field(static=True, default=None, converter=_colour)
+    tolerance: float = eqx.field(static=True, default=0.0, converter=_tolerance)
 
     @property
     def is_trimmed(self) -> bool:
@@ -97,13 +108,18 @@ class Face(eqx.Module):
 
 
 class Edge(eqx.Module):
-    """An edge: its 3-D curve (None when degenerate), range, vertices, users."""
+    """An edge: its 3-D curve (None when degenerate), range, vertices, users.
+
+    ``tolerance``: the CAD's own tolerance of the edge (how far its curve
+    may be from the faces it joins; a length, 0: unknown).
+    """
 
     curve: NurbsCurve | None
     range: tuple[float, float] = eqx.field(static=True)
     vertices: tuple[int, int] = eqx.field(static=True)
     coedges: tuple[CoedgeRef, ...] = eqx.field(static=True)
     degenerate: bool = eqx.field(static=True, default=False)
+    tolerance: float = eqx.field(static=True, default=0.0, converter=_tolerance)
 
     @property
     def faces(self) -> tuple[int, ...]:
@@ -217,6 +233,18 @@ class BRep(eqx.Module):
     def diagonal(self) -> Array:
         lo, hi = self.bounding_box()
         return jnp.linalg.norm(hi - lo)
+
+    def face_tolerances(self) -> tuple[float, ...]:
+        """Per face, the CAD tolerance that bounds a point of it: the largest of the face's
+        own tolerance and those of its edges (lengths; 0 where the model carries none)."""
+        out = []
+        for face in self.faces:
+            tol = face.tolerance
+            for loop in face.loops:
+                for co in loop.coedges:
+                    tol = max(tol, self.edges[co.edge].tolerance)
+            out.append(tol)
+        return tuple(out)
 
     # -- functional updates -------------------------------------------------
 

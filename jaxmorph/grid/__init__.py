@@ -6,6 +6,7 @@ from ._cache import nodes_hash as nodes_hash
 from ._curves2d import ProjectedCurveGrid as ProjectedCurveGrid
 from ._curves2d import project_curve_grid as project_curve_grid
 from ._project import ProjectionError as ProjectionError
+from ._project import ProjectionWarning as ProjectionWarning
 from ._project import project_surface_grid as project_surface_grid
 from ._projected import ProjectedGrid as ProjectedGrid
 
@@ -13,6 +14,7 @@ __all__ = [
     "ProjectedCurveGrid",
     "ProjectedGrid",
     "ProjectionError",
+    "ProjectionWarning",
     "brep_hash",
     "curves_hash",
     "nodes_hash",

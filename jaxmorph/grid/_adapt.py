@@ -50,6 +50,7 @@ from scipy.spatial import cKDTree
 from ..brep import Face
 from ..nurbs import NurbsCurve
 from ..rbf import kernel_function, kernel_matrix, polynomial_matrix
+from ._coincident import coincident_groups
 from ._rows import apply_rows, curve_points_numpy, curve_rows
 from ._trim import curve_samples
 
@@ -92,8 +93,11 @@ def wendland_matrix(centers: np.ndarray, points: np.ndarray, sigma: float, chunk
     $\phi(r) = (1 - r/\sigma)_+^2$, returns $E K^{-1}$ as a sparse matrix
     (entries below ``drop`` times the largest dropped): the local RBF
     interpolant of any values at the centers, evaluated at the points.
-    $K$ is sparse and positive definite (distinct centers, up to 3-D); it is
-    factorised once with a sparse LU.
+    $K$ is sparse and positive definite for distinct centers (up to 3-D); it
+    is factorised once with a sparse LU.  Coincident centers (closer than
+    1e-12 of ``sigma``: duplicated grid nodes) would make it singular: each
+    group is kept once (its first center), so the operator reads the values
+    of that one; callers give coincident centers equal values.
     """
     centers = np.asarray(centers, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
@@ -101,6 +105,11 @@ def wendland_matrix(centers: np.ndarray, points: np.ndarray, sigma: float, chunk
     if nc == 0 or npnt == 0:
         z = np.zeros(0, dtype=np.int64)
         return Sparse(z, z, np.zeros(0))
+    first = coincident_groups(centers, 1e-12 * sigma)
+    if np.any(first != np.arange(nc)):
+        kept = np.flatnonzero(first == np.arange(nc))
+        inner = wendland_matrix(centers[kept], points, sigma, chunk, drop)
+        return Sparse(inner.rows, kept[inner.cols], inner.vals)
     tc = cKDTree(centers)
     kc = tc.sparse_distance_matrix(tc, sigma, output_type="coo_matrix")
     off = kc.row != kc.col

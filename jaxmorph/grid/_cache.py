@@ -25,7 +25,7 @@ __all__ = ["brep_hash", "cache_exists", "curves_hash", "load_curve_grid", "load_
 
 FORMAT = "jaxmorph.ProjectedGrid"
 CURVE_FORMAT = "jaxmorph.ProjectedCurveGrid"
-VERSION = 1
+VERSION = 2  # 2: residuals relative to the grid faces' size, coincident nodes, tolerance None
 _ARRAYS = ("pair_node", "pair_face", "pair_u", "pair_v", "pair_distance", "pair_coedge", "pair_t",
            "pair_edge_distance", "residual", "outside")
 _SETTINGS = ("tolerance", "joint_tolerance", "joint_support", "adapt_points")

@@ -34,15 +34,20 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..brep import BRep
-from ._newton import invert_points
+from ._coincident import COINCIDENT, coincident_groups, faces_size
+from ._newton import face_geometries, invert_points
 from ._projected import ProjectedGrid
 from ._rows import curve_points_numpy, surface_points_numpy
 from ._trim import edge_proximity, face_polygon, inside
 
-__all__ = ["ProjectionError", "project_surface_grid"]
+__all__ = ["ProjectionError", "ProjectionWarning", "project_surface_grid"]
 
 #: Extra starts (the next nearest samples) for feet that did not land on the surface.
 _RESTARTS = 3
+
+
+#: Default `joint_tolerance`: a node this close to an edge (relative to the grid's size) is on it.
+_JOINT_BAND = 1e-5
 
 
 class ProjectionError(ValueError):
@@ -53,12 +58,20 @@ class ProjectionError(ValueError):
         self.nodes = nodes
 
 
+class ProjectionWarning(UserWarning):
+    """Nodes accepted although off the B-Rep by more than their tolerance (or, with
+    ``on_error="warn"``, by more than 10 times it)."""
+
+
 def _face_samples(surface, target: int = 8192, cap: int = 1024):
     """Parameter grid and its points: about ``target`` points spaced evenly in 3-D.
 
-    Each direction gets at least two points per knot span; the counts
-    follow the lengths of the iso-parametric lines (measured on a coarse
-    grid) so that samples are about as far apart along u as along v.
+    The counts follow the lengths of the iso-parametric lines (measured on
+    a coarse grid), so samples are about as far apart along u as along v.
+    A direction with few knot spans gets at least two samples per span;
+    one with many (a dense control net) gets its samples spaced by arc
+    length along the middle iso-line instead, so the number of samples,
+    and the cost of the search, does not grow with the control net.
     """
 
     def breaks(knots, degree):
@@ -66,21 +79,40 @@ def _face_samples(surface, target: int = 8192, cap: int = 1024):
         n = k.size - degree - 1
         return np.unique(k[degree:n + 1])
 
-    def axis(br, count):
+    def per_span(br, count):
         per = max(2, int(np.ceil(count / (br.size - 1))))
         pieces = [np.linspace(a, b, per, endpoint=False) for a, b in zip(br[:-1], br[1:])]
         return np.concatenate(pieces + [[br[-1]]])
 
+    def coarse(br):
+        if br.size - 1 <= 32:
+            return per_span(br, 2 * (br.size - 1) + 8)
+        return np.linspace(br[0], br[-1], 129)
+
     bu, bv = breaks(surface.knots_u, surface.degree_u), breaks(surface.knots_v, surface.degree_v)
-    cu, cv = axis(bu, 2 * (bu.size - 1) + 8), axis(bv, 2 * (bv.size - 1) + 8)
+    cu, cv = coarse(bu), coarse(bv)
     uu, vv = np.meshgrid(cu, cv, indexing="ij")
-    coarse = surface_points_numpy(surface, uu.ravel(), vv.ravel()).reshape(cu.size, cv.size, 3)
-    length_u = float(np.linalg.norm(np.diff(coarse, axis=0), axis=-1).sum(0).max())
-    length_v = float(np.linalg.norm(np.diff(coarse, axis=1), axis=-1).sum(1).max())
+    grid = surface_points_numpy(surface, uu.ravel(), vv.ravel()).reshape(cu.size, cv.size, 3)
+    steps_u = np.linalg.norm(np.diff(grid, axis=0), axis=-1)  # (cu - 1, cv)
+    steps_v = np.linalg.norm(np.diff(grid, axis=1), axis=-1)  # (cu, cv - 1)
+    length_u = float(steps_u.sum(0).max())
+    length_v = float(steps_v.sum(1).max())
     h = np.sqrt(max(length_u * length_v, 1e-300) / target)
-    nu = int(np.clip(max(2 * (bu.size - 1), np.ceil(length_u / h)), 8, cap))
-    nv = int(np.clip(max(2 * (bv.size - 1), np.ceil(length_v / h)), 8, cap))
-    us, vs = axis(bu, nu), axis(bv, nv)
+
+    def axis(br, c, length, steps):
+        count = int(np.clip(np.ceil(length / h), 8, cap))
+        if 2 * (br.size - 1) <= max(count, 64):
+            return per_span(br, max(count, 2 * (br.size - 1)))
+        # many spans: equal arc length along the iso-line of largest length (at least a
+        # quarter of the count uniform in the parameter, for flat stretches)
+        cum = np.concatenate([[0.0], np.cumsum(steps)])
+        if not cum[-1] > 0:
+            return np.linspace(br[0], br[-1], count)
+        s = np.linspace(0.0, cum[-1], count)
+        return np.unique(np.concatenate([np.interp(s, cum, c), np.linspace(br[0], br[-1], count // 4)]))
+
+    us = axis(bu, cu, length_u, steps_u[:, int(np.argmax(steps_u.sum(0)))])
+    vs = axis(bv, cv, length_v, steps_v[int(np.argmax(steps_v.sum(1))), :])
     uu, vv = np.meshgrid(us, vs, indexing="ij")
     pts = surface_points_numpy(surface, uu.ravel(), vv.ravel()).reshape(us.size, vs.size, 3)
     # the largest cell diagonal bounds how far a surface point is from its nearest sample
@@ -90,7 +122,7 @@ def _face_samples(surface, target: int = 8192, cap: int = 1024):
     return uu.ravel(), vv.ravel(), pts.reshape(-1, 3), diam
 
 
-def _restart(surface, x, reach, uu, vv, pts, sel, u, v, d, ok, max_iterations, k: int = 24):
+def _restart(surface, geom, x, reach, uu, vv, pts, sel, u, v, d, ok, max_iterations, k: int = 24):
     """Try feet again from other near samples, far in (u, v) from the foot found; keep the best.
 
     Only samples within ``reach`` are tried: a foot that matters (within
@@ -114,14 +146,14 @@ def _restart(surface, x, reach, uu, vv, pts, sel, u, v, d, ok, max_iterations, k
     if rows.size == 0:
         return
     j = np.concatenate(starts)
-    u2, v2, d2, ok2 = invert_points(surface, x[rows], uu[j], vv[j], max_iterations)
+    u2, v2, d2, ok2 = invert_points(geom, x[rows], uu[j], vv[j], max_iterations)
     for i in np.argsort(d2)[::-1]:  # the best last wins
         t = sel[rows[i]]
         if d2[i] < d[t]:
             u[t], v[t], d[t], ok[t] = u2[i], v2[i], d2[i], ok2[i]
 
 
-def _finish_with_newton(brep, nodes, pair_node, pair_face, pair_u, pair_v, pair_d, ok, band,
+def _finish_with_newton(geoms, nodes, pair_node, pair_face, pair_u, pair_v, pair_d, ok, band,
                         max_iterations):
     """Newton for the feet that matter where Gauss-Newton is slow or its stopping rule loose.
 
@@ -137,7 +169,7 @@ def _finish_with_newton(brep, nodes, pair_node, pair_face, pair_u, pair_v, pair_
     slow = (~ok | (pair_d > band)) & (pair_d <= nearest[pair_node] + band)
     for f in np.unique(pair_face[slow]):
         sel = np.flatnonzero(slow & (pair_face == f))
-        u, v, d, _ = invert_points(brep.faces[f].surface, nodes[pair_node[sel]], pair_u[sel], pair_v[sel],
+        u, v, d, _ = invert_points(geoms[f], nodes[pair_node[sel]], pair_u[sel], pair_v[sel],
                                    max_iterations, angle=1e-14, newton=True)
         pair_u[sel], pair_v[sel], pair_d[sel] = u, v, d
 
@@ -178,8 +210,8 @@ def project_surface_grid(
     brep: BRep,
     nodes,
     *,
-    tolerance: float = 1e-9,
-    joint_tolerance: float = 1e-5,
+    tolerance: float | None = None,
+    joint_tolerance: float | None = None,
     on_error: str = "raise",
     cache=None,
     progress=None,
@@ -193,19 +225,30 @@ def project_surface_grid(
     over its candidate faces ``f`` (the paper's eq. 8), with $\Omega_f$ the
     face's trimmed domain; nodes on edges and at corners get all their faces.
 
+    Distances are relative to the *size of the grid's faces*
+    (`ProjectedGrid.size`: the diagonal of the bounding box of the faces
+    the nodes lie on), not to the whole model, whose farfield may be
+    hundreds of chords.
+
     Args:
         brep: the reference model.
         nodes: ``(N, 3)`` node coordinates, in the grid's order (kept).
-        tolerance: largest accepted residual (distance to the B-Rep relative
-            to ``brep.diagonal()``) of a node inside one face.
-        joint_tolerance: the model's geometric tolerance, relative to the
-            diagonal: a node this close to an edge lies on it (it gets the
-            faces of that edge), and the largest accepted residual of such a
-            joint node (CAD edges are only within their tolerance of the
-            faces they join).
-        on_error: ``"raise"`` (a `ProjectionError`, a ValueError, listing
-            the nodes above tolerance) or ``"warn"`` (a warning; the result
-            is returned with the residuals showing which nodes).
+        tolerance: largest residual (distance to the B-Rep relative to the
+            size) accepted silently.  None (default): the CAD's own
+            tolerance of the node's face (`BRep.face_tolerances`: the
+            largest of the face's and its edges' tolerances, as read from
+            the STEP / IGES file), with a floor of 1e-9.  Nodes between the
+            tolerance and 10 times it are accepted with one warning that
+            gives their count and largest residual; nodes beyond are
+            errors (see ``on_error``).
+        joint_tolerance: how close to an edge (relative to the size) a node
+            lies on it and gets the faces of that edge.  None (default):
+            1e-5.  When given, it is also the accepted residual of such
+            joint nodes (the behaviour before the CAD tolerances).
+        on_error: ``"raise"`` (a `ProjectionError`, a ValueError, naming the
+            nodes beyond 10 times the tolerance, their residuals and the
+            ``tolerance`` that would accept them) or ``"warn"`` (a warning;
+            the result is returned with the residuals showing which nodes).
         cache: optional path of a ``.npz`` file: when it exists it is loaded
             (refused with a ValueError if it was written for another B-Rep,
             other nodes or other settings), otherwise the projection is
@@ -220,6 +263,11 @@ def project_surface_grid(
             the local node spacing, and the number of training points per
             face of the parametric adaptation.
 
+    Coincident nodes (closer than 1e-10 of the size: block interfaces,
+    periodic seams, nodes stored once per face) are projected once: every
+    member of a group gets the pairs of the group's lowest-numbered node, so
+    they move identically after a morph (`ProjectedGrid.coincident_groups`).
+
     Returns:
         A `ProjectedGrid`.
     """
@@ -233,9 +281,10 @@ def project_surface_grid(
         raise ValueError(f"on_error must be 'raise' or 'warn', got {on_error!r}")
     for name, value in (("tolerance", tolerance), ("joint_tolerance", joint_tolerance),
                         ("joint_support", joint_support)):
-        if not float(value) > 0:
+        if value is not None and not float(value) > 0:
             raise ValueError(f"{name} must be positive, got {value!r}")
-    settings = dict(tolerance=float(tolerance), joint_tolerance=float(joint_tolerance),
+    settings = dict(tolerance=None if tolerance is None else float(tolerance),
+                    joint_tolerance=None if joint_tolerance is None else float(joint_tolerance),
                     joint_support=float(joint_support), adapt_points=int(adapt_points))
     if cache is not None:
         from ._cache import cache_exists, load_grid
@@ -255,15 +304,13 @@ def project_surface_grid(
 
 
 def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int, progress) -> ProjectedGrid:
-    n = nodes.shape[0]
+    n_all = nodes.shape[0]
     n_faces = len(brep.faces)
-    diag = float(brep.diagonal())
-    band = settings["joint_tolerance"] * diag
-    bar = _Progress(n * 2, progress, "projecting surface grid")
+    bar = _Progress(n_all * 2, progress, "projecting surface grid")
 
     # 1. samples: face grids, p-curve polygons, valid B-Rep points
-    samples, polygons, valid = [], [], []
-    for face in brep.faces:
+    samples, polygons, valid, owner = [], [], [], []
+    for f, face in enumerate(brep.faces):
         uu, vv, pts, diam = _face_samples(face.surface)
         poly = face_polygon(face)
         if face.loops:
@@ -281,43 +328,55 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
         samples.append((uu, vv, pts, diam))
         polygons.append(poly)
         valid.append(pts)
-    d0, _ = cKDTree(np.concatenate(valid)).query(nodes)
+        owner.append(np.full(pts.shape[0], f))
+    d0_all, nearest_sample = cKDTree(np.concatenate(valid)).query(nodes)
+    # the size of the faces the grid lies on (the faces of the nodes' nearest samples)
+    size = faces_size(brep, np.unique(np.concatenate(owner)[nearest_sample]))
+    # coincident nodes: one representative each (the lowest node number) is projected
+    rep = coincident_groups(nodes, COINCIDENT * size)
+    reps = np.flatnonzero(rep == np.arange(n_all))
+    x = nodes[reps]
+    d0 = d0_all[reps]
+    n = reps.size
+    joint_tolerance = settings["joint_tolerance"]
+    band = (_JOINT_BAND if joint_tolerance is None else joint_tolerance) * size
+    geoms = face_geometries([face.surface for face in brep.faces])
 
     # 2-3. candidates and Newton, face by face
     pair_node, pair_face, pair_u, pair_v, pair_d, pair_ok = [], [], [], [], [], []
     for f, (uu, vv, pts, diam) in enumerate(samples):
         reach = d0 + band + diam
-        cand = np.flatnonzero(_box_distance(nodes, pts.min(0), pts.max(0)) <= reach)
+        cand = np.flatnonzero(_box_distance(x, pts.min(0), pts.max(0)) <= reach)
         if cand.size == 0:
             continue
-        dist, idx = cKDTree(pts).query(nodes[cand], distance_upper_bound=float(reach[cand].max()))
+        dist, idx = cKDTree(pts).query(x[cand], distance_upper_bound=float(reach[cand].max()))
         ok = dist <= reach[cand]
         cand, idx = cand[ok], idx[ok]
         if cand.size == 0:
             continue
         surface = brep.faces[f].surface
-        u, v, d, ok = invert_points(surface, nodes[cand], uu[idx], vv[idx], max_iterations,
+        u, v, d, ok = invert_points(geoms[f], x[cand], uu[idx], vv[idx], max_iterations,
                                     progress=lambda k, f=f: bar(0, f"face {f}"))
         # feet off the surface on the domain's boundary may be local minima (e.g. the wrong
         # side of a thin trailing edge): try again from other near samples and keep the best
         (u0, u1), (v0, v1) = surface.domain
         again = np.flatnonzero((d > band) & ((u <= u0) | (u >= u1) | (v <= v0) | (v >= v1)))
         if again.size:
-            _restart(surface, nodes[cand[again]], reach[cand[again]], uu, vv, pts, again, u, v, d, ok,
-                     max_iterations)
+            _restart(surface, geoms[f], x[cand[again]], reach[cand[again]], uu, vv, pts, again, u, v, d,
+                     ok, max_iterations)
         pair_ok.append(ok)
         pair_node.append(cand)
         pair_face.append(np.full(cand.size, f))
         pair_u.append(u)
         pair_v.append(v)
         pair_d.append(d)
-    bar(n, "feet found")
+    bar(n_all, "feet found")
     pair_node = np.concatenate(pair_node)
     pair_face = np.concatenate(pair_face)
     pair_u = np.concatenate(pair_u)
     pair_v = np.concatenate(pair_v)
     pair_d = np.concatenate(pair_d)
-    _finish_with_newton(brep, nodes, pair_node, pair_face, pair_u, pair_v, pair_d,
+    _finish_with_newton(geoms, x, pair_node, pair_face, pair_u, pair_v, pair_d,
                         np.concatenate(pair_ok), band, max_iterations)
 
     # 4. trimmed domains: polygon test, or the node on one of the face's edges
@@ -329,7 +388,7 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
                 in_poly[sel] = inside(polygons[f], np.stack([pair_u[sel], pair_v[sel]], axis=1))
             else:
                 in_poly[sel] = True
-    hits = edge_proximity(brep, nodes, band)
+    hits = edge_proximity(brep, x, band)
     coedge, t_on, d_edge = _boundary_of_pairs(brep, polygons, hits, pair_node, pair_face, pair_u,
                                               pair_v, n)
     on_edge = coedge >= 0
@@ -363,20 +422,29 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
         best_d[failed_nodes] = any_d[failed_nodes]
     missing = np.setdiff1d(np.arange(n), pair_node)
     if missing.size:  # cannot happen with the bound above; guard anyway
-        raise RuntimeError(f"project_surface_grid: nodes without a candidate face: {missing[:10]}")
+        raise RuntimeError(f"project_surface_grid: nodes without a candidate face: {reps[missing[:10]]}")
     sel = np.flatnonzero(keep)
-    order = np.lexsort((pair_node[sel], pair_face[sel]))
-    sel = sel[order]
-    bar(n, "done")
+    # every member of a coincident group gets its representative's pairs
+    slot = np.searchsorted(reps, rep)  # representative's position among the projected nodes
+    counts = np.bincount(pair_node[sel], minlength=n)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    by_node = sel[np.argsort(pair_node[sel], kind="stable")]
+    members = np.repeat(np.arange(n_all), counts[slot])
+    within = np.arange(members.size) - np.repeat(np.cumsum(counts[slot]) - counts[slot], counts[slot])
+    src_pair = by_node[start[slot][members] + within]
+    order = np.lexsort((members, pair_face[src_pair]))
+    members, src_pair = members[order], src_pair[order]
+    bar(n_all, "done")
     bar.close()
-    residual = best_d / diag
-    outside = np.zeros(n, bool)
-    outside[failed_nodes] = True
+    residual_rep = best_d / size
+    outside_rep = np.zeros(n, bool)
+    outside_rep[failed_nodes] = True
     return ProjectedGrid(
         brep, nodes,
-        pair_node=pair_node[sel], pair_face=pair_face[sel], pair_u=pair_u[sel], pair_v=pair_v[sel],
-        pair_distance=pair_d[sel], pair_coedge=coedge[sel], pair_t=t_on[sel],
-        pair_edge_distance=d_edge[sel], residual=residual, outside=outside, **settings,
+        pair_node=members, pair_face=pair_face[src_pair], pair_u=pair_u[src_pair], pair_v=pair_v[src_pair],
+        pair_distance=pair_d[src_pair], pair_coedge=coedge[src_pair], pair_t=t_on[src_pair],
+        pair_edge_distance=d_edge[src_pair], residual=residual_rep[slot], outside=outside_rep[slot],
+        **settings,
     )
 
 
@@ -447,16 +515,40 @@ def _boundary_of_pairs(brep, polygons, hits, pair_node, pair_face, pair_u, pair_
 
 
 def _report(grid: ProjectedGrid, on_error: str) -> None:
+    """One warning for the nodes between the tolerance and 10x it; an error (or warning) beyond."""
     bad = grid.failed_nodes()
+    loose = grid.warned_nodes()
+    if loose.size:
+        worst = int(loose[np.argmax(grid.residual[loose])])
+        warnings.warn(
+            f"project_surface_grid: {loose.size} of {grid.n_nodes} nodes are off the B-Rep by more than "
+            f"their tolerance (at most 10 times it) and were accepted; largest residual "
+            f"{grid.residual[worst]:.3g} of the grid's size {grid.size:.6g} (node {worst}, tolerance "
+            f"{grid.limit[worst]:.3g}); pass tolerance={_round_up(grid.residual[loose].max())} to accept "
+            f"them silently", ProjectionWarning, stacklevel=3)
     if bad.size == 0:
         return
     where = {True: ", outside every trimmed domain", False: ""}
-    shown = ", ".join(f"{int(i)} (residual {grid.residual[i]:.3g}{where[bool(grid.outside[i])]}"
-                      f", face {int(grid.face[i])})" for i in bad[:10])
+    order = bad[np.argsort(-grid.residual[bad], kind="stable")]
+    shown = ", ".join(f"{int(i)} (residual {grid.residual[i]:.3g}, tolerance {grid.limit[i]:.3g}"
+                      f"{where[bool(grid.outside[i])]}, face {int(grid.face[i])})" for i in order[:10])
     more = f" and {bad.size - 10} more" if bad.size > 10 else ""
-    msg = (f"project_surface_grid: {bad.size} of {grid.n_nodes} nodes are not on the B-Rep within "
-           f"tolerance {grid.tolerance:g} (joint nodes: {grid.joint_tolerance:g}) of its diagonal: "
-           f"nodes {shown}{more}")
+    off = bad[~grid.outside[bad]]
+    hint = ""
+    if off.size:
+        hint = (f"; tolerance={_round_up(grid.residual[off].max() / 10)} would accept them with a "
+                f"warning, tolerance={_round_up(grid.residual[off].max())} silently")
+    msg = (f"project_surface_grid: {bad.size} of {grid.n_nodes} nodes are not on the B-Rep within 10 "
+           f"times their tolerance (residuals relative to the size of the grid's faces, "
+           f"{grid.size:.6g}): nodes {shown}{more}{hint}")
     if on_error == "raise":
         raise ProjectionError(msg, bad)
-    warnings.warn(msg, stacklevel=3)
+    warnings.warn(msg, ProjectionWarning, stacklevel=3)
+
+
+def _round_up(value: float) -> str:
+    """``value`` rounded up to two significant digits, as a literal."""
+    if not value > 0:
+        return "1e-09"
+    e = int(np.floor(np.log10(value))) - 1
+    return f"{np.ceil(value / 10.0 ** e) * 10.0 ** e:.2g}"

@@ -12,11 +12,17 @@ from scipy.spatial import cKDTree
 
 from ..brep import BRep
 from ._adapt import Sparse, adapt_face, face_plan, wendland_matrix
-from ._rows import apply_rows, surface_rows
+from ._coincident import COINCIDENT, coincident_groups, faces_size
+from ._rows import apply_rows, surface_points_numpy, surface_rows
 
 __all__ = ["ProjectedGrid"]
 
 _CORRESPONDENCES = ("parameter", "arclength")
+
+#: Floor of the default tolerance, relative to the size of the grid's faces.
+TOLERANCE_FLOOR = 1e-9
+#: Nodes up to this many times their tolerance are accepted with a warning.
+WARN_FACTOR = 10.0
 
 
 def _is_traced(x) -> bool:
@@ -41,9 +47,17 @@ class ProjectedGrid:
 
     Attributes (numpy, per node, in the grid's order):
         face, u, v: the nearest face and the node's parameters on it.
-        residual: distance to the B-Rep relative to the diagonal.
+        residual: distance to the B-Rep relative to `size`.
+        limit: the residual accepted silently (the tolerance; see
+            `project_surface_grid`).
         n_faces: number of faces of each node (2 or more on a joint).
         outside: True where no face's trimmed domain held the foot.
+        coincident: the representative of the node's group of coincident
+            nodes (the group's lowest node number; the node itself when
+            alone); every member has the representative's pairs.
+    and ``size`` (the diagonal of the bounding box of the control points of
+    the faces the grid lies on) and ``coincident_groups`` (how many groups of
+    coincident nodes there are).
 
     The update after a morph is `update`; it is pure JAX (jit-able,
     differentiable in the morphed B-Rep's arrays).  Set-up that depends only
@@ -51,8 +65,8 @@ class ProjectedGrid:
     """
 
     def __init__(self, brep: BRep, nodes, *, pair_node, pair_face, pair_u, pair_v, pair_distance,
-                 pair_coedge, pair_t, pair_edge_distance, residual, outside, tolerance: float,
-                 joint_tolerance: float, joint_support: float = 3.0, adapt_points: int = 200):
+                 pair_coedge, pair_t, pair_edge_distance, residual, outside, tolerance: float | None,
+                 joint_tolerance: float | None, joint_support: float = 3.0, adapt_points: int = 200):
         self.brep = brep
         self.nodes = np.asarray(nodes, dtype=np.float64)
         self.pair_node = np.asarray(pair_node, dtype=np.int64)
@@ -65,8 +79,8 @@ class ProjectedGrid:
         self.pair_edge_distance = np.asarray(pair_edge_distance, dtype=np.float64)
         self.residual = np.asarray(residual, dtype=np.float64)
         self.outside = np.asarray(outside, dtype=bool)
-        self.tolerance = float(tolerance)
-        self.joint_tolerance = float(joint_tolerance)
+        self.tolerance = None if tolerance is None else float(tolerance)
+        self.joint_tolerance = None if joint_tolerance is None else float(joint_tolerance)
         self.joint_support = float(joint_support)
         self.adapt_points = int(adapt_points)
         n = self.nodes.shape[0]
@@ -84,6 +98,13 @@ class ProjectedGrid:
         self.face = self.pair_face[best]
         self.u = self.pair_u[best]
         self.v = self.pair_v[best]
+        #: the size of the grid's faces (diagonal of their control points' box): distances are
+        #: relative to it
+        self.size = faces_size(brep, np.unique(self.pair_face))
+        #: per node, the representative of its group of coincident nodes (itself when alone)
+        self.coincident = coincident_groups(self.nodes, COINCIDENT * self.size)
+        #: per node, the residual accepted silently (relative to `size`)
+        self.limit = self._limits()
         self._plan = None
         self._face_plans: dict[int, object] = {}
         self._jit = None
@@ -101,10 +122,32 @@ class ProjectedGrid:
         """Nodes on joints (two or more faces)."""
         return self.n_faces >= 2
 
+    @property
+    def coincident_groups(self) -> int:
+        """Number of groups of two or more coincident nodes (block interfaces, seams, duplicates)."""
+        members = np.bincount(self.coincident, minlength=self.n_nodes)
+        return int(np.count_nonzero(members >= 2))
+
+    def _limits(self) -> np.ndarray:
+        if self.tolerance is not None:
+            limit = np.full(self.n_nodes, self.tolerance)
+        else:
+            # the CAD's own tolerance of the node's faces, with a floor of 1e-9 of the size
+            face_tol = np.asarray(self.brep.face_tolerances(), dtype=np.float64) / max(self.size, 1e-300)
+            limit = np.full(self.n_nodes, TOLERANCE_FLOOR)
+            np.maximum.at(limit, self.pair_node, face_tol[self.pair_face])
+        if self.joint_tolerance is not None:
+            limit = np.where(self.joint, np.maximum(limit, self.joint_tolerance), limit)
+        return limit
+
     def failed_nodes(self) -> np.ndarray:
-        """Nodes above tolerance (joint nodes: above the joint tolerance) or outside every domain."""
-        limit = np.where(self.joint, self.joint_tolerance, self.tolerance)
-        return np.flatnonzero((self.residual > limit) | self.outside)
+        """Nodes beyond 10 times their tolerance (`limit`), or outside every trimmed domain."""
+        return np.flatnonzero((self.residual > WARN_FACTOR * self.limit) | self.outside)
+
+    def warned_nodes(self) -> np.ndarray:
+        """Nodes accepted with a warning: residual above the tolerance, at most 10 times it."""
+        r = self.residual
+        return np.flatnonzero((r > self.limit) & (r <= WARN_FACTOR * self.limit) & ~self.outside)
 
     def pairs(self, node: int) -> list[tuple[int, float, float]]:
         """``[(face, u, v), ...]`` of one node."""
@@ -113,7 +156,8 @@ class ProjectedGrid:
 
     def __repr__(self) -> str:
         return (f"ProjectedGrid({self.n_nodes} nodes on {len(self.brep.faces)} faces, "
-                f"{int(self.joint.sum())} on joints, max residual {self.residual.max():.3g})")
+                f"{int(self.joint.sum())} on joints, {self.coincident_groups} coincident groups, "
+                f"max residual {self.residual.max():.3g})")
 
     # -- static set-up ----------------------------------------------------------
 
@@ -122,6 +166,7 @@ class ProjectedGrid:
             return self._plan
         n_faces = len(self.brep.faces)
         blocks = []
+        offsets = np.zeros((self.pair_node.size, 3))
         starts = np.searchsorted(self.pair_face, np.arange(n_faces + 1))
         for f in range(n_faces):
             a, b = int(starts[f]), int(starts[f + 1])
@@ -130,18 +175,27 @@ class ProjectedGrid:
                 continue
             surface = self.brep.faces[f].surface
             blocks.append((a, b) + surface_rows(surface, self.pair_u[a:b], self.pair_v[a:b]))
+            # the node minus its foot: added back at every update, so that the reference
+            # model gives the input nodes exactly (to rounding), whatever their residual
+            offsets[a:b] = self.nodes[self.pair_node[a:b]] - surface_points_numpy(
+                surface, self.pair_u[a:b], self.pair_v[a:b])
         joint_pair = np.flatnonzero(self.n_faces[self.pair_node] >= 2)
         spread = Sparse(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         if joint_pair.size:
-            joint_nodes = np.unique(self.pair_node[joint_pair])
-            nn, _ = cKDTree(self.nodes).query(self.nodes[joint_nodes], k=2)
-            h = float(np.median(nn[:, 1]))
+            # node spacing from distinct positions (coincident nodes are 0 apart)
+            distinct = np.flatnonzero(self.coincident == np.arange(self.n_nodes))
+            joint_nodes = np.intersect1d(np.unique(self.pair_node[joint_pair]), distinct)
+            nn, _ = cKDTree(self.nodes[distinct]).query(self.nodes[joint_nodes], k=2)
+            h = float(np.median(nn[:, 1])) if joint_nodes.size else 0.0
             sigma = self.joint_support * h
             rows, cols, vals = [], [], []
             single = self.n_faces[self.pair_node] == 1
+            own = self.coincident[self.pair_node] == self.pair_node  # a representative's pair
             for f in range(n_faces):
                 a, b = int(starts[f]), int(starts[f + 1])
-                centers = joint_pair[(joint_pair >= a) & (joint_pair < b)]
+                # centres at distinct positions: a coincident node's pairs (and so its joint
+                # difference) are its representative's
+                centers = joint_pair[(joint_pair >= a) & (joint_pair < b) & own[joint_pair]]
                 others = a + np.flatnonzero(single[a:b])
                 if centers.size == 0 or others.size == 0 or not sigma > 0:
                     continue
@@ -154,7 +208,7 @@ class ProjectedGrid:
             if rows:
                 spread = Sparse(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals))
         self._plan = dict(blocks=blocks, starts=starts, joint_pair=joint_pair, spread=spread,
-                          count=self.n_faces.astype(np.float64))
+                          count=self.n_faces.astype(np.float64), offsets=offsets)
         return self._plan
 
     def _face_plan(self, f: int):
@@ -237,9 +291,13 @@ class ProjectedGrid:
     def update(self, morphed: BRep, adapt=None, correspondence: str = "parameter") -> Float[Array, "n 3"]:
         r"""New node coordinates ``(N, 3)`` on the morphed B-Rep, in the grid's order.
 
-        $\hat s = \hat S(\hat u, \hat v)$ per pair; nodes on joints take the
-        average over their faces and their neighbours on each face are
-        moved by a local Wendland-C0 interpolation of the difference.
+        $\hat s = \hat S(\hat u, \hat v) + (s - S(u, v))$ per pair (the
+        node's offset from its foot on the reference is kept, so the
+        reference model returns the input nodes exactly, whatever their
+        residual); nodes on joints take the average over their faces and
+        their neighbours on each face are moved by a local Wendland-C0
+        interpolation of the difference.  Coincident nodes share their
+        pairs and so move identically.
 
         Args:
             morphed: the morphed B-Rep (same topology as the reference).
@@ -277,10 +335,11 @@ class ProjectedGrid:
             a, b, idx, values = block
             s = morphed.faces[f].surface
             if f in adapted:
-                pieces.append(s.evaluate(uv_all[a:b, 0], uv_all[a:b, 1]))
+                foot = s.evaluate(uv_all[a:b, 0], uv_all[a:b, 1])
             else:
                 w = None if s.weights is None else s.weights.reshape(-1)
-                pieces.append(apply_rows(idx, values, s.control_points.reshape(-1, 3), w))
+                foot = apply_rows(idx, values, s.control_points.reshape(-1, 3), w)
+            pieces.append(foot + jnp.asarray(plan["offsets"][a:b]))
         x_pair = jnp.concatenate(pieces, axis=0)
         n = self.n_nodes
         node = jnp.asarray(self.pair_node)
@@ -293,7 +352,10 @@ class ProjectedGrid:
         return x + plan["spread"].apply(delta, n)
 
     def linear_operator(self) -> sparse.csr_matrix:
-        r"""The update at fixed parameters as a sparse matrix $L$: ``nodes = L @ P`` (numpy, cached).
+        r"""The update at fixed parameters as a sparse matrix $L$: ``nodes = L @ P + c`` (numpy, cached).
+
+        ``c`` (`linear_offset`) carries the nodes' offsets from their feet on
+        the reference (zero for nodes exactly on it, at most their residual).
 
         ``P`` stacks every face's control points, faces in order, each face's
         net flattened row by row (``control_points.reshape(-1, 3)``); the
@@ -341,6 +403,24 @@ class ProjectedGrid:
         out.sum_duplicates()
         self._linear = out
         return out
+
+    @property
+    def linear_offset(self) -> np.ndarray:
+        """The constant ``c`` ``(N, 3)`` of `linear_operator`: ``update(morphed, adapt=()) = L @ P + c``."""
+        if getattr(self, "_offset", None) is None:
+            plan = self._setup()
+            n = self.n_nodes
+            off = plan["offsets"]
+            x = np.zeros((n, 3))
+            np.add.at(x, self.pair_node, off)
+            x /= plan["count"][:, None]
+            jp = plan["joint_pair"]
+            spread = plan["spread"]
+            if jp.size and spread.rows.size:
+                delta = x[self.pair_node[jp]] - off[jp]
+                np.add.at(x, spread.rows, spread.vals[:, None] * delta[spread.cols])
+            self._offset = x
+        return self._offset
 
     # -- cache ----------------------------------------------------------------------
 

@@ -336,6 +336,9 @@ def brep_from_occ(shape, unit: str = "mm", name: str = "") -> BRep:
 
     The shape is converted to NURBS on a copy (the input is not modified);
     the converted shape is kept in ``BRep.source`` for :func:`brep_to_occ`.
+    Each face's and edge's OCC tolerance (``BRep_Tool.Tolerance``; from a
+    STEP or IGES file, what the reader set from the file) is kept in
+    ``Face.tolerance`` / ``Edge.tolerance``.
     Raises ``ValueError`` naming ``name`` for a shape without faces and for
     geometry that cannot be converted.
     """
@@ -378,7 +381,8 @@ def _brep_from_occ(shape, unit: str, name: str, stacklevel: int, tags_of=None) -
             curve = _convert_curve(occ_curve, first, last, ewhat)
         edge_data.append(
             dict(curve=curve, range=(first, last), degenerate=degenerate,
-                 vertices=(vmap.FindIndex(v_first) - 1, vmap.FindIndex(v_last) - 1))
+                 vertices=(vmap.FindIndex(v_first) - 1, vmap.FindIndex(v_last) - 1),
+                 tolerance=float(BRep_Tool.Tolerance_s(e)))
         )
     users: list[list[CoedgeRef]] = [[] for _ in edge_data]
 
@@ -411,10 +415,10 @@ def _brep_from_occ(shape, unit: str, name: str, stacklevel: int, tags_of=None) -
         k = tag_keys.FindIndex(f) if tags else 0
         face_name, colour = tags[k - 1] if k else ("", None)
         faces.append(Face(surface, tuple(loops), reversed=f.Orientation() == TopAbs_REVERSED,
-                          name=face_name, colour=colour))
+                          name=face_name, colour=colour, tolerance=float(BRep_Tool.Tolerance_s(fwd))))
 
     edges = tuple(
-        Edge(d["curve"], d["range"], d["vertices"], tuple(users[i]), d["degenerate"])
+        Edge(d["curve"], d["range"], d["vertices"], tuple(users[i]), d["degenerate"], d["tolerance"])
         for i, d in enumerate(edge_data)
     )
     shells, in_shell = [], set()
