@@ -29,6 +29,7 @@ from .nurbs import NurbsSurface as NurbsSurface  # noqa: E402
 from .rbf import RBFInterpolator as RBFInterpolator  # noqa: E402
 from .repair import G0Repair as G0Repair  # noqa: E402
 from .repair import G1Repair as G1Repair  # noqa: E402
+from .repair import RepairError as RepairError  # noqa: E402
 from .repair import Retrim as Retrim  # noqa: E402
 from .volume import VolumeDeformer as VolumeDeformer  # noqa: E402
 
@@ -41,6 +42,7 @@ __all__ = [
     "DesignSpace",
     "Dof",
     "G0Repair",
+    "RepairError",
     "G1Repair",
     "MorphStep",
     "MultiStepMorph",

@@ -153,8 +153,13 @@ def _oriented_normal(face, d):
     return n / np.where(norm > 0, norm, 1.0), ok
 
 
-def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24) -> ContinuityReport:
+def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24, *,
+               diagonal: float | None = None) -> ContinuityReport:
     """G0 gap and G1 angle along every shared edge of ``brep``.
+
+    ``diagonal``: the size relative gaps refer to (default: ``brep``'s own
+    bounding-box diagonal).  Pass the reference model's for a morphed
+    model, so that a repair that blew the model up cannot look small.
 
     Evaluated on the host (`jaxmorph.nurbs.curve_derivatives_numpy` and
     `surface_derivatives_numpy`): each edge has its own knot vectors, and
@@ -184,4 +189,5 @@ def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24) -> ContinuityRepo
                     worst = float(np.degrees(np.arccos(cos)).max())
                     angle = worst if np.isnan(angle) else max(angle, worst)
         results.append(EdgeContinuity(index, e.faces, float(max(gaps)), angle, int(t.size)))
-    return ContinuityReport(tuple(results), float(brep.diagonal()), brep.unit)
+    size = float(brep.diagonal()) if diagonal is None else float(diagonal)
+    return ContinuityReport(tuple(results), size, brep.unit)

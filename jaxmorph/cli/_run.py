@@ -278,8 +278,10 @@ def run_morph(case: Case, *, progress: bool = True, extra=None) -> dict:
         with stage("continuity_s", "measuring continuity"):
             raw = jm.morph_brep(param.reference, param.design.morph, param.design.displacements(b),
                                 deformable=param.deformable)
-            reports = {"reference": jm.continuity(case.brep), "morphed_before_repair": jm.continuity(raw),
-                       "repaired": jm.continuity(morphed)}
+            size = float(case.brep.diagonal())  # every relative gap refers to the reference's size
+            reports = {"reference": jm.continuity(case.brep),
+                       "morphed_before_repair": jm.continuity(raw, diagonal=size),
+                       "repaired": jm.continuity(morphed, diagonal=size)}
         results = {}
         with stage("report_s", "collecting the report"):
             junctions = [j.edge for j in param.retrim.junctions] if param.retrim is not None else []
@@ -474,7 +476,7 @@ def run_check(case: Case, *, dofs=None, step=None, tolerance=None, g0_tolerance=
         with stage("gradient_check_s", "jacobian (jax.jacfwd) against central differences"):
             table = jm.check_gradient(param, case.b, step=step, dofs=dofs, output=output)
         with stage("continuity_s", "continuity of the morphed model"):
-            cont = jm.continuity(param.brep(case.b))
+            cont = jm.continuity(param.brep(case.b), diagonal=float(case.brep.diagonal()))
     g0_ok = cont.max_g0_relative <= g0_tolerance
     grad_ok = table.max_relative_error <= tolerance
     lines = [table.table()]

@@ -267,7 +267,7 @@ class Parameterization:
 
     # -- the pure pipeline --------------------------------------------------------------
 
-    def _model(self, stages: _Stages, b: Array):
+    def _model(self, stages: _Stages, b: Array, corrections: list | None = None):
         displacements = self.design.displacements(b)
         reference = stages.reference
         if self.is_curves:
@@ -282,7 +282,9 @@ class Parameterization:
             return tuple(out)
         brep = morph_brep(reference, self.design.morph, displacements, deformable=self._deformable)
         if stages.g0 is not None:
-            brep = stages.g0(brep)
+            brep, found = stages.g0.repair(brep)
+            if corrections is not None:
+                corrections.append(found)
         if stages.g1 is not None:
             brep = stages.g1(brep)
         if stages.retrim is not None:
@@ -436,16 +438,33 @@ class Parameterization:
         return self._model_jit(self._b(b))
 
     def _forward(self, b: Array):
-        """``(model, surface nodes or None)`` at b: one compiled function for both."""
+        """``(model, surface nodes or None)`` at b: one compiled function for both.
+
+        With G0 repair, the repair's corrections at b are checked on the host
+        (`G0Repair.check`: a `RepairError`, or a warning, for a correction out
+        of bounds).
+        """
         fn = self._compiled.get(("forward", None))
         if fn is None:
             def forward(stages, x):
-                model = self._model(stages, x)
-                if self.surface_grid is None:
-                    return model, None
-                return model, self._nodes(model)
+                found: list = []
+                model = self._model(stages, x, found)
+                nodes = None if self.surface_grid is None else self._nodes(model)
+                return model, nodes, (found[0] if found else None)
             fn = self._compiled[("forward", None)] = eqx.filter_jit(forward)
-        return fn(self._stages, b)
+        model, nodes, corrections = fn(self._stages, b)
+        if corrections is not None:
+            self._stages.g0.check(corrections)
+            self._checked_b = np.asarray(b)
+        return model, nodes
+
+    def _guard(self, b: Array) -> None:
+        """Check the G0 repair's corrections at b once (derivatives do not carry the check)."""
+        if self._stages.g0 is None or self.is_curves:
+            return
+        last = getattr(self, "_checked_b", None)
+        if last is None or last.shape != b.shape or not np.array_equal(last, np.asarray(b)):
+            self._forward(b)
 
     def _model_jit(self, b: Array):
         return self._forward(b)[0]
@@ -455,6 +474,7 @@ class Parameterization:
         self._check_output(output)
         b = self._b(b)
         if callable(output):
+            self._guard(b)
             return self._compile("value", output)(self._stages, b)
         model, nodes = self._forward(b)
         if output == "surface_nodes":
@@ -485,12 +505,16 @@ class Parameterization:
     def jacobian(self, b: ArrayLike, output="surface_nodes") -> Array:
         """dx/db by ``jax.jacfwd``: shape ``output_shape + (n_dof,)``."""
         self._check_output(output)
-        return self._compile("jacobian", output)(self._stages, self._b(b))
+        b = self._b(b)
+        self._guard(b)
+        return self._compile("jacobian", output)(self._stages, b)
 
     def jvp(self, b: ArrayLike, db: ArrayLike, output="surface_nodes") -> Array:
         """(dx/db) db, shaped like the output."""
         self._check_output(output)
-        return self._compile("jvp", output)(self._stages, self._b(b), self._b(db, "db"))
+        b = self._b(b)
+        self._guard(b)
+        return self._compile("jvp", output)(self._stages, b, self._b(db, "db"))
 
     def gradient(self, b: ArrayLike, dFdx: ArrayLike, output="surface_nodes") -> Array:
         """dF/db = (dx/db)^T dF/dx by ``jax.vjp`` (adjoint chaining), shape (n_dof,).
@@ -501,6 +525,7 @@ class Parameterization:
         """
         self._check_output(output)
         b = self._b(b)
+        self._guard(b)
         shape = self._output_shape(output, b)
         g = jnp.asarray(dFdx, dtype=jnp.float64)
         if g.shape == shape:

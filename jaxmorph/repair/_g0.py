@@ -45,6 +45,7 @@ Notes:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import equinox as eqx
@@ -72,7 +73,29 @@ from ._setup import (
     touching,
 )
 
-__all__ = ["G0Repair"]
+__all__ = ["G0Corrections", "G0Repair", "RepairError"]
+
+ON_ERROR = ("raise", "warn")
+
+
+class RepairError(ValueError):
+    """A repair refused: its correction of a face is out of bounds for the morph (see `G0Repair`)."""
+
+
+class G0Corrections(eqx.Module):
+    """What a `G0Repair` call did, for a bounds check on the host (`G0Repair.check`).
+
+    Attributes:
+        correction: per repaired face (in the order of ``faces``), its
+            largest control-point correction (distance).
+        morph: the morph's largest move of the repaired faces' control
+            points and of their edges' control points (distance).
+        faces: the repaired faces.
+    """
+
+    correction: Float[Array, " f"]
+    morph: Float[Array, ""]
+    faces: tuple[int, ...] = eqx.field(static=True)
 
 
 def _pad(a: np.ndarray, shape: tuple[int, ...], value=0) -> np.ndarray:
@@ -120,13 +143,16 @@ def _kernel_sum_jvp(primals, tangents):
     K, dK = jax.jvp(lambda r: _PHI(r, sigma), (r2,), (jnp.ones_like(r2),))
     _, dK_ds = jax.jvp(lambda s: _PHI(r2, s), (sigma,), (jnp.ones_like(sigma),))
     C = 2.0 * dK
-    Cw = C @ w
     out = K @ w
     tangent = K @ dw + (dK_ds @ w) * dsigma
     for a in range(3):
-        # sum_j C_ij w_j (x_ia - c_ja) dx_ia  and  - sum_j C_ij (x_ia - c_ja) w_j dc_ja
-        tangent = tangent + (Cw * x[:, a, None] - C @ (w * c[:, a, None])) * dx[:, a, None]
-        tangent = tangent + (C * (c[None, :, a] - x[:, a, None])) @ (w * dc[:, a, None])
+        # sum_j C_ij w_j (x_ia - c_ja) dx_ia  and  - sum_j C_ij (x_ia - c_ja) w_j dc_ja.  C_ij (x_i - c_j)
+        # is formed before any sum: C grows like 1/r where points (nearly) coincide, e.g. the collapsed
+        # pole of a hemisphere, while C_ij (x_i - c_j) stays below 2 / sigma.  Expanded as
+        # C w x_i - C (w c) the two products cancelled and left errors of C |x| eps (derivatives
+        # 1e5 times too large on the hemisphere-cylinder's nose).
+        M = C * (x[:, a, None] - c[None, :, a])
+        tangent = tangent + (M @ w) * dx[:, a, None] - M @ (w * dc[:, a, None])
     return out, tangent
 
 
@@ -197,6 +223,26 @@ def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):
     # padding Gamma points have W = 0, so they add nothing to the sum
     dN = jnp.where(moved, _kernel_sum(XN, XG, _spread_weights(XG, sigma, dG, g_mask), sigma), 0.0) * nm
     return P + S_g @ (dG * gm) + S_n @ dN
+
+
+def _warn_open_edges(reference: BRep, chosen, junctions, shared) -> tuple[int, ...]:
+    """Edges from a deformable face to a face that neither moves nor is re-trimmed: one warning."""
+    chosen = set(chosen)
+    open_edges, others = [], set()
+    for e in sorted(set(shared) - set(junctions)):
+        faces = {co.face for co in reference.edges[e].coedges}
+        if faces & chosen and faces - chosen:
+            open_edges.append(e)
+            others |= faces - chosen
+    if open_edges:
+        shown = ", ".join(str(e) for e in open_edges[:12]) + (" ..." if len(open_edges) > 12 else "")
+        warnings.warn(
+            f"G0Repair: edges {shown} join deformable faces to faces {sorted(others)} that keep their "
+            "surface and are not re-trimmed: where the morph moves those edges, the kept faces no longer "
+            "meet them and no repair can close the gap.  Re-trim against those faces (Parameterization's "
+            f"retrim={sorted(others)}, G0Repair's fixed=) or make them deformable",
+            UserWarning, stacklevel=3)
+    return tuple(open_edges)
 
 
 def _groups(problems, surfaces) -> list[list[int]]:
@@ -338,6 +384,14 @@ class G0Repair(eqx.Module):
             about 30x more (reverse against forward mode on the demo wing:
             2.7e-12 of the summed terms, against 8.4e-14 with "mean").
 
+        max_correction: the largest accepted correction of a face's control
+            points, as a multiple of the morph's largest move (of the
+            repaired faces' control points and edges).  A sound repair
+            corrects about as much as the morph opened; far more means an
+            ill-conditioned face that the repair would distort (`check`).
+        on_error: ``"raise"`` (default): such a correction is a
+            `RepairError` naming the face; ``"warn"``: a warning.
+
     Attributes:
         reference: the (refined) reference model; morph this one.
         report: one `FaceRefinement` per refinable deformable face that has
@@ -347,6 +401,11 @@ class G0Repair(eqx.Module):
         faces: the faces repaired.
         edges: the edges repaired (junction edges excluded).
         junction_edges: the edges left to re-trimming (empty without ``fixed``).
+        open_edges: edges from a deformable face to a face that neither
+            moves nor is re-trimmed (a warning at construction): gaps the
+            morph opens there cannot close.
+        diagonal: the reference model's bounding-box diagonal (the size
+            every relative figure refers to).
         left_to_retrim: ``(face, n)`` per deformable face with a junction
             edge: ``n`` control points whose support reaches a junction keep
             the morph.
@@ -403,6 +462,10 @@ class G0Repair(eqx.Module):
     tolerance: float = eqx.field(static=True)
     gamma: str = eqx.field(static=True)
     rcond: float = eqx.field(static=True)
+    max_correction: float = eqx.field(static=True)
+    on_error: str = eqx.field(static=True)
+    diagonal: float = eqx.field(static=True)
+    open_edges: tuple[int, ...] = eqx.field(static=True)
     lead: Lead | None
 
     def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *, fixed=None,
@@ -410,7 +473,8 @@ class G0Repair(eqx.Module):
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
                  newton_steps: int = 3, rcond: float | None = None, gamma: str = "mean",
-                 lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16):
+                 lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16,
+                 max_correction: float = 10.0, on_error: str = "raise"):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
@@ -423,6 +487,10 @@ class G0Repair(eqx.Module):
             raise ValueError(f"rcond must be in [0, 1), got {rcond}")
         if per_cell not in range(1, 9):
             raise ValueError(f"per_cell must be 1 to 8, got {per_cell}")
+        if not max_correction > 0:
+            raise ValueError(f"max_correction must be positive, got {max_correction}")
+        if on_error not in ON_ERROR:
+            raise ValueError(f"on_error must be one of {list(ON_ERROR)}, got {on_error!r}")
         chosen = select_deformable(reference, deformable)
         junctions: tuple[int, ...] = ()
         if fixed is not None:
@@ -526,6 +594,10 @@ class G0Repair(eqx.Module):
         self.tolerance = float(tolerance)
         self.gamma = gamma
         self.rcond = float(rcond)
+        self.max_correction = float(max_correction)
+        self.on_error = on_error
+        self.diagonal = float(np.linalg.norm(hi - lo))
+        self.open_edges = _warn_open_edges(reference, chosen, junctions, shared)
 
     # -- calling ------------------------------------------------------------------
 
@@ -546,24 +618,83 @@ class G0Repair(eqx.Module):
                                + [jnp.zeros((1, 3))])
 
     def __call__(self, brep: BRep) -> BRep:
-        """The repaired B-Rep (``brep``: a morphed copy of ``self.reference``)."""
+        """The repaired B-Rep (``brep``: a morphed copy of ``self.reference``).
+
+        Called on concrete arrays (not under ``jit`` / ``jacfwd``), the
+        corrections are checked against ``max_correction`` (`check`); under a
+        transformation, call `repair` and check its `G0Corrections` on the
+        host (`jaxmorph.Parameterization` does).
+        """
+        out, corrections = self.repair(brep)
+        if not isinstance(corrections.morph, jax.core.Tracer):
+            self.check(corrections)
+        return out
+
+    def repair(self, brep: BRep) -> tuple[BRep, G0Corrections]:
+        """The repaired B-Rep and its `G0Corrections` (a pure function: jit, jacfwd and vjp work)."""
         self._check(brep)
         if self.lead is not None:
             brep = self.lead(brep)
         if not self.faces:
-            return brep
+            return brep, G0Corrections(jnp.zeros(0), jnp.zeros(()), ())
         dQ = self._edge_points(brep) - self.Q_ref
         repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 7)
         surfaces = list(f.surface for f in brep.faces)
+        moves, corrections = [jnp.max(jnp.abs(dQ))], {}
         for bk in self.buckets:
             P = self._arrays(brep, bk)
             new = repair(P, P - bk.P_ref, dQ, bk.G, bk.H, bk.q_idx, bk.S_g, bk.S_n, bk.g_mask, bk.n_mask)
+            moves.append(jnp.max(jnp.abs(P - bk.P_ref)))  # padding rows are zero in both
+            size = jnp.max(jnp.abs(new - P), axis=(1, 2))
             for k, f in enumerate(bk.faces):
+                corrections[f] = size[k]
                 s = brep.faces[f].surface
                 nu, nv = s.control_points.shape[:2]
                 surfaces[f] = NurbsSurface(new[k, :nu * nv].reshape(nu, nv, 3), s.knots_u, s.knots_v,
                                            s.degree_u, s.degree_v, s.weights)
-        return brep.with_surfaces(surfaces)
+        report = G0Corrections(jnp.stack([corrections[f] for f in self.faces]),
+                               jnp.max(jnp.stack(moves)), self.faces)
+        return brep.with_surfaces(surfaces), report
+
+    def check(self, corrections: G0Corrections, on_error: str | None = None) -> list[str]:
+        r"""Refuse corrections beyond ``max_correction`` times the morph's largest move.
+
+        A face is out of bounds when its largest control-point correction
+        exceeds ``max_correction`` times the morph's largest move (and
+        1e-12 of the reference model's diagonal, so round-off never counts).
+        With ``on_error="raise"`` that is a `RepairError` naming the face;
+        with ``"warn"`` a warning (``on_error``: None, the repair's own
+        setting).  Returns the messages (empty when within bounds).  Every
+        figure is absolute or relative to the *reference* model's diagonal,
+        never to the repaired model's.
+        """
+        correction = np.asarray(corrections.correction, dtype=np.float64)
+        morph = float(corrections.morph)
+        messages = []
+        for f, c in zip(corrections.faces, correction):
+            if not (np.isfinite(c) and np.isfinite(morph)):
+                messages.append(f"G0Repair: face {f}: the correction is not finite ({c}, morph {morph})")
+                continue
+            if c <= max(self.max_correction * morph, 1e-12 * self.diagonal):
+                continue
+            ratio = c / morph if morph > 0 else np.inf
+            surface = self.reference.faces[f].surface
+            nu, nv = surface.control_points.shape[:2]
+            messages.append(
+                f"G0Repair: face {f} would be corrected by {c:.3g} ({c / self.diagonal:.2e} of the reference "
+                f"diagonal), {ratio:.3g} times the morph's largest move ({morph:.3g}), beyond "
+                f"max_correction={self.max_correction:g}: the face's least-squares problem ({nu} x {nv} "
+                "control points) cannot follow this morph without distorting the face.  Morph less at "
+                "once, try refine=False or gamma='weighted', or pass on_error='warn' to accept it")
+        on_error = self.on_error if on_error is None else on_error
+        if on_error not in ON_ERROR:
+            raise ValueError(f"on_error must be one of {list(ON_ERROR)}, got {on_error!r}")
+        if messages:
+            if on_error == "raise":
+                raise RepairError("\n".join(messages))
+            for m in messages:
+                warnings.warn(m, UserWarning, stacklevel=2)
+        return messages
 
     def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
         """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points (in the order of

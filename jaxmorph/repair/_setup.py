@@ -419,6 +419,15 @@ def probe_face(brep: BRep, face: int, surface: NurbsSurface, *, per_span: int, n
     return ratio, per_point, uv
 
 
+#: A vertex image becomes a knot only this far (a fraction of the domain's width) from every other
+#: knot.  Closer, it makes a knot span so short that the least squares is nearly rank deficient: on
+#: the ONERA M6 domain STEP a planar trailing-edge strip got a span of 1e-3 of its width next to its
+#: root vertex, singular values down to 3e-10 of the largest, and corrections of 234 mm for a morph
+#: of 0.03 mm; at 2 % the same morph is corrected by at most 0.93 times the morph and closes to
+#: 2e-8 of the diagonal.
+VERTEX_KNOT_GAP = 0.02
+
+
 def _insert_values(kv: KnotVector, values, min_gap: float = 1e-3) -> KnotVector:
     """``kv`` with the interior ``values`` added as knots, each value more than ``min_gap`` times
     the domain's width away from every knot already there (or just added)."""
@@ -479,8 +488,8 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
                     idx, val = curve_rows(co.pcurve, np.array([lo, hi]))
                     ends.append(apply_rows(idx, val, np.asarray(co.pcurve.control_points)))
             ends = np.concatenate(ends)
-            kv_u = _insert_values(kv_u, ends[:, 0])
-            kv_v = _insert_values(kv_v, ends[:, 1])
+            kv_u = _insert_values(kv_u, ends[:, 0], VERTEX_KNOT_GAP)
+            kv_v = _insert_values(kv_v, ends[:, 1], VERTEX_KNOT_GAP)
         else:
             bad = per_point > reduction
             kv_u = _insert_values(kv_u, _span_midpoints(kv_u, uv[bad, 0]))

@@ -1,0 +1,128 @@
+"""G0 repair on models built the way users build them: exact derivatives, bounded corrections, and a
+word where a gap cannot close (issue 19's cases that are fixed so far).
+
+References: central finite differences for the Jacobian; for the bounds, the morph's own largest move
+measured on the control points (no repair code involved).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import cadquery as cq
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmorph as jm
+from jaxmorph.io import brep_from_occ
+
+sys.path.insert(0, str(Path(__file__).parent))
+from models import lofted_wing  # noqa: E402
+
+
+def half_body_with_nose(radius: float = 0.5, length: float = 4.0) -> cq.Solid:
+    """A hemisphere-cylinder revolved 180 deg about the X axis: the nose's pole lies on the axis (its
+    control points collapse there) and the body meets the symmetry plane z = 0 (two planar faces)."""
+    c, s = math.cos(math.radians(45.0)), math.sin(math.radians(45.0))
+    profile = (cq.Workplane("XY").moveTo(0.0, 0.0)
+               .threePointArc((radius * (1 - c), radius * s), (radius, radius))
+               .lineTo(length, radius).lineTo(length, 0.0).close())
+    return profile.revolve(180.0, (0, 0, 0), (1, 0, 0)).val()
+
+
+def test_spreading_forward_rule_is_stable_where_control_points_nearly_coincide():
+    """The Wendland-C0 spreading's tangent where points coincide up to round-off (a collapsed pole
+    after refinement: 8e-31 apart on the UGAWG hemisphere-cylinder's nose).  Translating the points
+    and the centres together changes no distance, so central differences give 0; the tangent written
+    as C w x - C (w c) cancelled to about C |x| eps (C ~ 1 / r) instead."""
+    from jaxmorph.repair._g0 import _kernel_sum
+
+    rng = np.random.default_rng(0)
+    c = rng.uniform(-1.0, 1.0, (6, 3))
+    x = np.concatenate([c[:3] + 1e-17 * rng.standard_normal((3, 3)), rng.uniform(-1.0, 1.0, (4, 3))])
+    w, sigma = rng.standard_normal((6, 3)), jnp.asarray(1.7)
+    d = np.array([0.3, -0.2, 0.5])
+    fx = lambda t: _kernel_sum(jnp.asarray(x) + t * d, jnp.asarray(c) + t * d, jnp.asarray(w), sigma)  # noqa: E731
+    h = 1e-6
+    fd = (fx(h) - fx(-h)) / (2 * h)
+    _, tangent = jax.jvp(fx, (0.0,), (1.0,))
+    assert float(jnp.max(jnp.abs(fd))) < 1e-9
+    assert float(jnp.max(jnp.abs(tangent - fd))) < 1e-9
+
+
+@pytest.fixture(scope="module")
+def half_body():
+    brep = brep_from_occ(half_body_with_nose().wrapped)
+    lo, hi = (np.asarray(a) for a in brep.bounding_box())
+    body = [i for i, f in enumerate(brep.faces)
+            if np.ptp(np.asarray(f.surface.control_points).reshape(-1, 3)[:, 0]) > 0.1
+            and np.ptp(np.asarray(f.surface.control_points).reshape(-1, 3)[:, 2]) > 0.1]
+    return brep, body, (lo, hi)
+
+
+def test_collapsed_pole_gives_exact_derivatives_and_a_warning_for_the_symmetry_plane(half_body):
+    """The nose's control points meet at the pole: the Wendland spreading's forward rule cancelled
+    there (AD 1e5 times FD on the UGAWG hemisphere-cylinder); now the Jacobian is central differences."""
+    brep, body, _ = half_body
+    assert len(body) == 2  # the spherical nose and the cylinder
+    step = jm.MorphStep(handles=np.array([[1.5, 0.35, 0.35], [3.0, 0.0, 0.5]]),
+                        kernel="inverse_multiquadric", sigma=2.0)
+    radial = jm.Cylindrical("radial", (0, 0, 0), (1, 0, 0))
+    design = jm.DesignSpace([step], [jm.Dof(0, 0, radial, scale=0.02), jm.Dof(0, 1, radial, scale=0.02)])
+    with pytest.warns(UserWarning, match=r"G0Repair: edges .* keep their surface and are not re-trimmed.*"
+                                         r"retrim=\[.*\]"):
+        param = jm.Parameterization(brep, design, deformable=body, repair="g0")
+    assert param.g0.open_edges  # the body's edges on the symmetry plane and on the end disk
+    check = jm.check_gradient(param, np.array([1.0, 0.5]), output="control_points", step=1e-5)
+    assert check.max_relative_error <= 1e-6, check.table()
+
+
+@pytest.fixture(scope="module")
+def wing():
+    return brep_from_occ(lofted_wing().wrapped)
+
+
+def _tip_morph():
+    step = jm.MorphStep(handles=np.array([[0.75, 3.0, 0.11], [0.3, 1.5, 0.05]]), kernel="wendland_c2",
+                        sigma=1.0)
+    return jm.DesignSpace([step], [jm.Dof(0, 0, "z", scale=0.05), jm.Dof(0, 1, "z", scale=0.05)])
+
+
+def test_a_forced_huge_correction_raises_repair_error(wing):
+    """gamma="weighted" without a singular-value cutoff (rcond=0) corrects the wing's planar tip cap
+    by hundreds of times the morph: refused by default, a warning on request, never silent."""
+    design = _tip_morph()
+    options = {"gamma": "weighted", "rcond": 0.0, "max_rounds": 3}
+    param = jm.Parameterization(wing, design, repair="g0", g0_options=options)
+    g0 = param.g0
+    morphed = jm.morph_brep(g0.reference, design.morph, design.displacements(jnp.ones(2)), None)
+    moved = max(float(jnp.max(jnp.abs(morphed.faces[f].surface.control_points
+                                      - g0.reference.faces[f].surface.control_points)))
+                for f in range(len(wing.faces)))
+    _, corrections = g0.repair(morphed)
+    assert float(corrections.morph) == pytest.approx(moved, rel=1e-12)
+    worst = int(np.argmax(np.asarray(corrections.correction)))
+    assert float(corrections.correction[worst]) > 100 * moved
+    face = g0.faces[worst]
+    with pytest.raises(jm.RepairError, match=rf"face {face} would be corrected by .* times the "
+                                             r"morph's largest move .* beyond max_correction=10"):
+        g0(morphed)
+    with pytest.warns(UserWarning, match=rf"face {face} would be corrected"):
+        assert len(g0.check(corrections, on_error="warn")) == 1
+    # through the pipeline: the value and the derivatives refuse it; b = 0 is fine
+    assert np.all(np.isfinite(np.asarray(param.control_points(np.zeros(2)))))
+    with pytest.raises(jm.RepairError, match="beyond max_correction"):
+        param.control_points(np.ones(2))
+    with pytest.raises(jm.RepairError, match="beyond max_correction"):
+        param.jacobian(0.5 * np.ones(2), output="control_points")
+
+
+def test_repair_arguments_are_checked(wing):
+    with pytest.raises(ValueError, match="on_error must be one of \\['raise', 'warn'\\], got 'ignore'"):
+        jm.G0Repair(wing, on_error="ignore")
+    with pytest.raises(ValueError, match="max_correction must be positive, got 0"):
+        jm.G0Repair(wing, max_correction=0)
