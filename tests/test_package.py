@@ -24,9 +24,11 @@ ALLOWED = {
     "design": {"nurbs", "rbf", "brep", "morph", "repair", "grid", "volume"},
     "io": {"nurbs", "brep", "grid"},
     "cli": {"io", "design"},
+    "openmdao": {"design", "io"},  # optional extra: nothing imports it
 }
 HEAVY = {"OCP", "cadquery", "meshio", "matplotlib"}
 HEAVY_ALLOWED = {"io", "cli"}
+OPTIONAL = {"openmdao", "mphys"}  # the optional extra's frameworks: only in jaxmorph.openmdao
 
 
 def _imports(path: Path, package: str):
@@ -75,6 +77,11 @@ def test_packages_import_only_what_design_allows():
             heavy = external & HEAVY
             if heavy and pkg.name not in HEAVY_ALLOWED:
                 problems.append(f"{module.relative_to(ROOT)} imports {sorted(heavy)}")
+            optional = external & OPTIONAL
+            if optional and pkg.name != "openmdao":
+                problems.append(f"{module.relative_to(ROOT)} imports {sorted(optional)}")
+            if "openmdao" in internal:
+                problems.append(f"{module.relative_to(ROOT)} imports jaxmorph.openmdao")
     assert not problems, "\n".join(problems)
 
 
@@ -91,7 +98,8 @@ def test_init_files_only_reexport():
 
 
 def test_import_jaxmorph_does_not_load_occ():
-    code = "import sys, jaxmorph; print(sorted(m for m in ('OCP', 'cadquery', 'meshio') if m in sys.modules))"
+    modules = ("OCP", "cadquery", "meshio", "openmdao", "mphys")
+    code = f"import sys, jaxmorph; print(sorted(m for m in {modules!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 

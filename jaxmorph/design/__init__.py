@@ -10,6 +10,8 @@ from ._constraints import thickness as thickness
 from ._constraints import volume as volume
 from ._constraints import volume_breakpoints as volume_breakpoints
 from ._effectiveness import parametric_effectiveness as parametric_effectiveness
+from ._output_set import Linearization as Linearization
+from ._output_set import OutputSet as OutputSet
 from ._parameterization import OUTPUTS as OUTPUTS
 from ._parameterization import Parameterization as Parameterization
 from ._space import Cylindrical as Cylindrical
@@ -23,6 +25,8 @@ __all__ = [
     "DesignSpace",
     "Dof",
     "GradientCheck",
+    "Linearization",
+    "OutputSet",
     "Parameterization",
     "check_gradient",
     "area",
