@@ -126,3 +126,60 @@ def test_repair_arguments_are_checked(wing):
         jm.G0Repair(wing, on_error="ignore")
     with pytest.raises(ValueError, match="max_correction must be positive, got 0"):
         jm.G0Repair(wing, max_correction=0)
+
+
+# ---------------------------------------------------------------- inputs checked early, in Python
+
+
+def test_non_finite_design_variables_and_displacements_are_named(wing):
+    design = _tip_morph()
+    param = jm.Parameterization(wing, design)
+    named = r"b\[1\] is nan \(DoF 1: step 0, handles 1, direction 'z'\).*finite"
+    with pytest.raises(ValueError, match=named):
+        param.control_points(np.array([0.0, np.nan]))
+    with pytest.raises(ValueError, match=r"b\[0\] is inf .*2 entries are not finite"):
+        param.jacobian(np.array([np.inf, -np.inf]), output="control_points")
+    bad = [np.array([[0.0, 0.0, 0.1], [0.0, np.nan, 0.0]])]
+    named = r"displacements\[0\]\[1\] \(step 0, handle 1\) is \[0.0, nan, 0.0\]"
+    with pytest.raises(ValueError, match=named):
+        jm.morph_brep(wing, design.morph, bad)
+
+
+def test_a_compact_step_that_reaches_no_control_point_is_a_warning(wing):
+    far = jm.MorphStep(handles=np.array([[50.0, 50.0, 50.0]]), kernel="wendland_c2", sigma=0.3)
+    design = jm.DesignSpace([far], [jm.Dof(0, 0, "z")])
+    with pytest.warns(UserWarning, match=r"steps\[0\] \(wendland_c2, sigma 0.3\) reaches no control point of "
+                                         r"the deformable faces: the nearest is 8\d\.\d+ from its handles"):
+        jm.Parameterization(wing, design)
+
+
+def test_one_face_selector_everywhere(wing):
+    """`jaxmorph.brep.select_faces` (numbers, names, colours, predicates) behind every face argument."""
+    from jaxmorph.brep import select_faces
+
+    assert select_faces(wing, lambda i, f: i % 2 == 0) == (0, 2)
+    for build in (lambda: jm.G0Repair(wing, deformable="wing"), lambda: jm.G1Repair(wing, deformable="wing"),
+                  lambda: jm.Parameterization(wing, _tip_morph(), deformable="wing")):
+        with pytest.raises(ValueError, match=r"deformable: no face named 'wing' \(face names: none\)"):
+            build()
+    with pytest.raises(ValueError, match=r"fixed: face 7 out of range \(the model has 4 faces\)"):
+        jm.Retrim(wing, fixed=[7])
+    with pytest.raises(ValueError, match=r"lead: no face has the colour \(0.5, 0.5, 0.5\)"):
+        jm.G0Repair(wing, lead=(0.5, 0.5, 0.5))
+
+
+def test_one_finite_difference_step_default(tmp_path):
+    import inspect
+
+    from jaxmorph.cli._case import load_case
+    from jaxmorph.cli._demo import bundled_case
+
+    default = inspect.signature(jm.check_gradient).parameters["step"].default
+    assert default == 1e-5
+    bundled = bundled_case()
+    text = bundled.read_text().replace("\nstep = 1e-6", "\n")  # the [check] step of the bundled case
+    for name in ("wing_body.step", "wing_body_surface.vtu"):
+        text = text.replace(f'"{name}"', f'"{(bundled.parent / name).as_posix()}"')
+    case = tmp_path / "case.toml"
+    case.write_text(text)
+    assert load_case(case).check["step"] == default

@@ -4,6 +4,7 @@ from ._continuity import ContinuityReport as ContinuityReport
 from ._continuity import EdgeContinuity as EdgeContinuity
 from ._continuity import continuity as continuity
 from ._continuity import edge_test_parameters as edge_test_parameters
+from ._select import select_faces as select_faces
 from ._topology import BRep as BRep
 from ._topology import Coedge as Coedge
 from ._topology import CoedgeRef as CoedgeRef
@@ -26,4 +27,5 @@ __all__ = [
     "Solid",
     "continuity",
     "edge_test_parameters",
+    "select_faces",
 ]

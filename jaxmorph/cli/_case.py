@@ -61,6 +61,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..design import FD_STEP
+
 try:
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
@@ -458,7 +460,7 @@ def load_case(path, *, out_dir=None) -> Case:
     case.unknown_keys(check, "check", _SECTIONS["check"])
     case.check = {
         "tolerance": case.get(check, "check", "tolerance", "number", 1e-5),
-        "step": case.get(check, "check", "step", "number", 1e-6),
+        "step": case.get(check, "check", "step", "number", FD_STEP),
         "g0_tolerance": case.get(check, "check", "g0_tolerance", "number", 1e-7),
         "dofs": case.get(check, "check", "dofs", "ints", None),
         "output": case.get(check, "check", "output", "str",

@@ -1,5 +1,6 @@
 """Design variables, the differentiable pipeline b -> shape -> grids, and its derivative checks."""
 
+from ._check import FD_STEP as FD_STEP
 from ._check import GradientCheck as GradientCheck
 from ._check import check_gradient as check_gradient
 from ._constraints import Cylinder as Cylinder
@@ -19,6 +20,7 @@ from ._space import DesignSpace as DesignSpace
 from ._space import Dof as Dof
 
 __all__ = [
+    "FD_STEP",
     "OUTPUTS",
     "Cylinder",
     "Cylindrical",

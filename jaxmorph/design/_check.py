@@ -11,7 +11,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["GradientCheck", "check_gradient"]
+__all__ = ["FD_STEP", "GradientCheck", "check_gradient"]
+
+#: The one default finite-difference step (in units of b) of the library and the command line.  On the
+#: ONERA M6 domain STEP with G0 repair, 1e-6 failed at 3.4e-5 relative error (round-off of the repaired
+#: model, smooth in b to about 1e-10) where 1e-5 passed.
+FD_STEP = 1e-5
 
 _SCHEMES = ("central", "forward")
 
@@ -67,7 +72,7 @@ class GradientCheck(NamedTuple):
         return self.table()
 
 
-def check_gradient(param, b, dFdx=None, step: float = 1e-5, scheme: str = "central",
+def check_gradient(param, b, dFdx=None, step: float = FD_STEP, scheme: str = "central",
                    output="surface_nodes", dofs=None) -> GradientCheck:
     """Compare ``param.jacobian`` (or ``param.gradient`` with ``dFdx``) with finite differences.
 

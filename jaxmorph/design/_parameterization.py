@@ -39,6 +39,8 @@ shapes, not of an unrolled iteration.
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -49,6 +51,7 @@ from ..brep import BRep
 from ..grid import ProjectedCurveGrid, ProjectedGrid, project_curve_grid, project_surface_grid
 from ..morph import morph_brep, select_faces
 from ..nurbs import NurbsCurve
+from ..rbf import COMPACT_KERNELS
 from ..repair import G0Repair, G1Repair, Retrim
 from ..volume import VolumeDeformer
 from ._space import DesignSpace
@@ -209,6 +212,30 @@ class Parameterization:
         self._stages = _Stages(reference, g0, g1, rt, volume)
         self._compiled: dict = {}
         self._current = design.zeros()
+        self._warn_unreached_steps()
+
+    def _warn_unreached_steps(self) -> None:
+        """One warning per compact-support step whose handles reach no control point of the deformable
+        faces (or curves): such a step moves nothing (e.g. sigma 0.3 on a model in mm)."""
+        if self.is_curves:
+            blocks = [np.asarray(self.reference[i].control_points) for i in self._deformable]
+        else:
+            blocks = [np.asarray(self.reference.faces[f].surface.control_points).reshape(-1, 3)
+                      for f in self._deformable]
+        points = np.concatenate(blocks)
+        for k, step in enumerate(self.design.steps):
+            if step.kernel not in COMPACT_KERNELS:
+                continue
+            handles = np.asarray(step.handles, dtype=np.float64)
+            sigma = float(step.sigma)
+            nearest = min(float(np.min(np.linalg.norm(points - h, axis=1))) for h in handles)
+            if nearest >= sigma:
+                warnings.warn(
+                    f"steps[{k}] ({step.kernel}, sigma {sigma:g}) reaches no control point of the deformable "
+                    f"{'curves' if self.is_curves else 'faces'}: the nearest is {nearest:.4g} from its "
+                    "handles (compact support: the step moves nothing).  Is sigma in the model's length unit"
+                    f"{'' if self.is_curves else f' ({self.reference.unit})'}?",
+                    UserWarning, stacklevel=3)
 
     # -- description --------------------------------------------------------------
 
@@ -332,6 +359,7 @@ class Parameterization:
         b = jnp.asarray(b, dtype=jnp.float64)
         if b.shape != (self.size,):
             raise ValueError(f"{name} must have shape ({self.size},), got {b.shape}")
+        self.design.check_finite(b, name)
         return b
 
     def _compile(self, kind: str, output):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
@@ -198,8 +199,23 @@ class DesignSpace:
     def zeros(self) -> Array:
         return jnp.zeros(self.size)
 
+    def check_finite(self, b, name: str = "b") -> None:
+        """ValueError naming the first design variable of a concrete ``b`` that is NaN or infinite."""
+        if isinstance(b, jax.core.Tracer):
+            return
+        values = np.asarray(b, dtype=np.float64)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            k = int(bad[0])
+            d = self.dofs[k]
+            raise ValueError(
+                f"{name}[{k}] is {values[k]} (DoF {k}: step {d.step}, handles {d.handles}, direction "
+                f"{d.direction!r}){f'; {bad.size} entries are not finite' if bad.size > 1 else ''}: every "
+                "design variable must be a finite number")
+
     def displacements(self, b: ArrayLike) -> list[Float[Array, "n q"]]:
         """Per-step (n_s, Q) handle displacements for the design vector b."""
+        self.check_finite(b)
         b = jnp.asarray(b, dtype=jnp.float64)
         if b.shape != (self.size,):
             raise ValueError(f"b must have shape ({self.size},), got {b.shape}")

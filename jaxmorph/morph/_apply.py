@@ -2,85 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from numbers import Real
-
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..brep import BRep
+from ..brep import BRep, select_faces
 from ..nurbs import NurbsCurve, NurbsSurface
 from ._multistep import MultiStepMorph
 
 __all__ = ["morph_brep", "select_faces"]
-
-
-#: Largest difference per channel for a colour in ``deformable`` to match a face's colour.
-COLOUR_TOL = 1e-3
-
-
-def select_faces(brep: BRep, deformable=None) -> tuple[int, ...]:
-    """Face numbers chosen by ``deformable``, sorted.
-
-    ``deformable`` may be
-
-    * None: every face;
-    * a predicate ``f(index, face) -> bool``;
-    * one item, or a sequence of items, each of them
-        - a face number (int),
-        - a face name (str): every face with that ``Face.name`` (as read
-          from the STEP file),
-        - a colour: an RGB tuple / list / array of 3 numbers in [0, 1],
-          selecting every face whose ``Face.colour`` matches it within
-          1e-3 per channel (colours as read from the STEP file, a solid's
-          colour inherited by its faces).  ``deformable`` itself may be one
-          colour if at least one of its 3 numbers is a float (3 ints are
-          3 face numbers).
-
-    Raises ValueError for a face number out of range, and for a name or a
-    colour that no face has (the message lists the names / colours present).
-    """
-    n = len(brep.faces)
-    if deformable is None:
-        return tuple(range(n))
-    if callable(deformable):
-        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
-    if isinstance(deformable, (int, str)) or _is_colour(deformable, top=True):
-        deformable = [deformable]
-    chosen: set[int] = set()
-    names: dict[str, list[int]] = {}
-    for i, f in enumerate(brep.faces):
-        if f.name:
-            names.setdefault(f.name, []).append(i)
-    for item in deformable if isinstance(deformable, Iterable) else [deformable]:
-        if isinstance(item, str):
-            if item not in names:
-                known = ", ".join(sorted(names)) or "none"
-                raise ValueError(f"deformable: no face named {item!r} (face names: {known})")
-            chosen.update(names[item])
-        elif _is_colour(item):
-            rgb = np.asarray(item, dtype=np.float64)
-            found = [i for i, f in enumerate(brep.faces)
-                     if f.colour is not None and np.all(np.abs(np.asarray(f.colour) - rgb) <= COLOUR_TOL)]
-            if not found:
-                present = sorted({f.colour for f in brep.faces if f.colour is not None})
-                known = ", ".join("(" + ", ".join(f"{c:.4g}" for c in p) + ")" for p in present) or "none"
-                raise ValueError(
-                    f"deformable: no face has the colour {tuple(float(c) for c in rgb)} "
-                    f"(within {COLOUR_TOL} per channel; face colours: {known})"
-                )
-            chosen.update(found)
-        else:
-            if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)):
-                raise ValueError(
-                    f"deformable: expected face numbers, names, colours or a predicate, got {item!r}"
-                )
-            i = int(item)
-            if not 0 <= i < n:
-                raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
-            chosen.add(i)
-    return tuple(sorted(chosen))
 
 
 def morph_brep(brep: BRep, morph: MultiStepMorph, displacements, deformable=None) -> BRep:
@@ -101,6 +32,15 @@ def morph_brep(brep: BRep, morph: MultiStepMorph, displacements, deformable=None
     """
     if morph.dimension != 3:
         raise ValueError(f"morph_brep needs 3-D handles, got {morph.dimension}-D")
+    for k, d in enumerate(displacements):
+        if isinstance(d, jax.core.Tracer):
+            continue
+        bad = np.argwhere(~np.isfinite(np.asarray(d, dtype=np.float64)))
+        if bad.size:
+            h = int(bad[0][0])
+            value = np.asarray(d)[h].tolist()
+            raise ValueError(f"displacements[{k}][{h}] (step {k}, handle {h}) is {value}: handle "
+                             "displacements must be finite")
     faces = select_faces(brep, deformable)
     edges = sorted({co.edge for i in faces for loop in brep.faces[i].loops for co in loop.coedges})
     vertices = sorted({v for e in edges for v in brep.edges[e].vertices})
@@ -136,18 +76,3 @@ def morph_brep(brep: BRep, morph: MultiStepMorph, displacements, deformable=None
                        (tuple(new_faces), tuple(new_edges), new_vertices))
 
 
-def _is_colour(item, top: bool = False) -> bool:
-    """An RGB colour: a tuple / list / 1-D array of 3 real numbers.
-
-    ``top``: ``deformable`` itself, where 3 ints are 3 face numbers; there
-    a colour needs at least one float.  As an item of the sequence, 3
-    numbers are always a colour.
-    """
-    if isinstance(item, np.ndarray):
-        return item.shape == (3,) and (np.issubdtype(item.dtype, np.floating) or
-                                       (not top and np.issubdtype(item.dtype, np.integer)))
-    if not isinstance(item, (tuple, list)) or len(item) != 3:
-        return False
-    if not all(isinstance(c, (Real, np.floating, np.integer)) and not isinstance(c, bool) for c in item):
-        return False
-    return not top or any(isinstance(c, (float, np.floating)) for c in item)

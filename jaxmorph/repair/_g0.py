@@ -508,7 +508,7 @@ class G0Repair(eqx.Module):
         lead_faces: tuple[int, ...] = ()
         no_refine: set[int] = set()
         if lead is not None:
-            lead_faces = select_deformable(reference, lead)
+            lead_faces = select_deformable(reference, lead, "lead")
             if not lead_faces:
                 raise ValueError("lead: no face selected (None: no lead faces)")
             if set(lead_faces) - set(chosen):

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-from ..brep import BRep, edge_test_parameters
+from ..brep import BRep, edge_test_parameters, select_faces
 from ..nurbs import KnotVector, NurbsSurface, elevated_knot_vector, refine_surface
 from ._basis import apply_rows, curve_rows, spans, surface_rows
 
@@ -88,45 +88,17 @@ class FaceProblem:
 _GAUSS = {k: 0.5 * (np.polynomial.legendre.leggauss(k)[0] + 1.0) for k in range(1, 9)}
 
 
-def select_deformable(brep: BRep, deformable) -> tuple[int, ...]:
-    """Face numbers from ``deformable``: None (all), an int, ints, or a predicate ``f(index, face)``."""
-    n = len(brep.faces)
-    if deformable is None:
-        return tuple(range(n))
-    if callable(deformable):
-        return tuple(i for i, f in enumerate(brep.faces) if deformable(i, f))
-    if isinstance(deformable, (int, np.integer)):
-        deformable = [deformable]
-    out = set()
-    for i in deformable:
-        i = int(i)
-        if not 0 <= i < n:
-            raise ValueError(f"deformable: face {i} out of range (the model has {n} faces)")
-        out.add(i)
-    return tuple(sorted(out))
+def select_deformable(brep: BRep, deformable, what: str = "deformable") -> tuple[int, ...]:
+    """Face numbers from ``deformable`` (`jaxmorph.brep.select_faces`: None for all, numbers, names,
+    colours or a predicate); messages name the argument ``what``."""
+    return select_faces(brep, deformable, what=what)
 
 
 def select_fixed(brep: BRep, fixed) -> tuple[int, ...]:
-    """Face numbers from ``fixed``: face numbers, face names or a predicate ``f(index, face)``."""
-    n = len(brep.faces)
-    if callable(fixed):
-        return tuple(i for i, f in enumerate(brep.faces) if fixed(i, f))
-    if isinstance(fixed, (int, np.integer, str)):
-        fixed = [fixed]
-    out = set()
-    for item in fixed:
-        if isinstance(item, str):
-            found = [i for i, f in enumerate(brep.faces) if f.name == item]
-            if not found:
-                raise ValueError(f"fixed: no face named {item!r}")
-            out.update(found)
-        elif isinstance(item, (int, np.integer)) and not isinstance(item, bool):
-            if not 0 <= int(item) < n:
-                raise ValueError(f"fixed: face {int(item)} out of range (the model has {n} faces)")
-            out.add(int(item))
-        else:
-            raise ValueError(f"fixed: expected face numbers, names or a predicate, got {item!r}")
-    return tuple(sorted(out))
+    """Face numbers from ``fixed``, chosen as `jaxmorph.brep.select_faces` chooses them."""
+    if fixed is None:
+        return ()
+    return select_faces(brep, fixed, what="fixed")
 
 
 def junction_edges(brep: BRep, fixed) -> tuple[int, ...]:
