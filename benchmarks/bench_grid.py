@@ -12,7 +12,16 @@ projected onto the B-Rep, and OpenCASCADE's ``GeomAPI_ProjectPointOnSurf``
   ``jaxmorph.Retrim`` re-trims on the fixed body (parametric adaptation of
   the body, skin and strip).
 
-    python benchmarks/bench_grid.py [--size 0.0118] [--occ 1000] [--repeats 5]
+* issue 21: a wing with 510 control points along the span
+  (``tests/wing_cases.dense_wing``: skin 83 x 510, trailing-edge strip
+  2 x 510, two planar caps) and a structured 4+2-block grid of 51,204
+  nodes on it whose interface nodes are stored once per block: first call
+  (compilation included: every case starts after ``jax.clear_caches()``)
+  and steady state beside the gmsh grid's per-node time, and beside the OCC
+  loop over every face, estimated from ``--occ-dense`` nodes (OCC takes
+  tens of milliseconds per node on the 83 x 510 skin).
+
+    python benchmarks/bench_grid.py [--size 0.0118] [--occ 1000] [--occ-dense 100] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -56,6 +65,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=float, default=0.0118, help="gmsh element size (0.0118: ~1e5 nodes)")
     ap.add_argument("--occ", type=int, default=1000, help="nodes projected by OCC")
+    ap.add_argument("--occ-dense", type=int, default=100, help="nodes projected by OCC on the dense wing")
+    ap.add_argument("--sections", type=int, default=510, help="sections (control points) of the dense wing")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
 
@@ -72,6 +83,7 @@ def main(argv=None):
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; shared machine, timings are noisy\n")
 
     # -- projection --------------------------------------------------------------------------
+    jax.clear_caches()
     t0 = time.perf_counter()
     grid = project_surface_grid(brep, nodes, progress=False)
     cold = time.perf_counter() - t0
@@ -124,6 +136,8 @@ def main(argv=None):
           f"{t_all / (warm / n):.0f}x against OCC on all faces (first call: {t_own / (cold / n):.0f}x / "
           f"{t_all / (cold / n):.0f}x); target >= 50x\n")
 
+    dense_wing(args, warm / n)
+
     # -- update after a morph --------------------------------------------------------------------
     morph = models.three_handle_morph(brep)
     b = jnp.asarray(rng.normal(size=9) * 0.05)
@@ -155,6 +169,65 @@ def main(argv=None):
     first, best, median = steady(lambda: adapted(retrimmed), args.repeats)
     print(f"  the update alone (re-trimmed B-Rep given): best {1e3 * best:.1f} ms, median "
           f"{1e3 * median:.1f} ms; target <= 100 ms")
+
+def occ_loop(brep, nodes):
+    """Nearest foot of every node over every face by OCC (projectors made once): (seconds, distances)."""
+    occ = []
+    for face in brep.faces:
+        s = surface_to_occ(face.surface)
+        proj = GeomAPI_ProjectPointOnSurf()
+        proj.Init(s, *s.Bounds())
+        occ.append(proj)
+    out = np.full(nodes.shape[0], np.inf)
+    t0 = time.perf_counter()
+    for k, x in enumerate(nodes):
+        p = gp_Pnt(*x)
+        for proj in occ:
+            proj.Perform(p)
+            if proj.NbPoints():
+                out[k] = min(out[k], proj.LowerDistance())
+    return time.perf_counter() - t0, out
+
+
+def dense_wing(args, gmsh_per_node: float):
+    """Issue 21: 510 control points along the span, a 5e4-node multi-block grid."""
+    import wing_cases
+
+    t0 = time.perf_counter()
+    brep, skin, strip = wing_cases.dense_wing(args.sections)
+    nodes, starts = wing_cases.multiblock_grid(brep, skin, strip)
+    n = nodes.shape[0]
+    nets = " + ".join(f"{a}x{b}" for a, b in (f.surface.control_points.shape[:2] for f in brep.faces))
+    print(f"dense wing (issue 21): {len(brep.faces)} faces, control nets {nets}; {starts.size}-block "
+          f"grid of {n} nodes ({time.perf_counter() - t0:.1f} s to build)")
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    grid = project_surface_grid(brep, nodes, progress=False)
+    cold = time.perf_counter() - t0
+    warm = []
+    for _ in range(max(1, args.repeats // 2)):
+        t0 = time.perf_counter()
+        grid = project_surface_grid(brep, nodes, progress=False)
+        warm.append(time.perf_counter() - t0)
+    warm = min(warm)
+    back = np.linalg.norm(np.asarray(grid.update(brep)) - nodes, axis=1).max() / grid.size
+    print(f"projection, jaxmorph: first call {cold:.2f} s ({1e6 * cold / n:.1f} us/node, compilation "
+          f"included), steady {warm:.2f} s ({1e6 * warm / n:.2f} us/node: {warm / n / gmsh_per_node:.2f}x "
+          f"the gmsh grid's {1e6 * gmsh_per_node:.2f} us/node; target <= 2x)")
+    print(f"  {grid.coincident_groups} coincident groups, {int(grid.joint.sum())} joint nodes, max residual "
+          f"{grid.residual.max():.1e}; b = 0 gives the nodes back to {back:.1e} of the size")
+    rng = np.random.default_rng(0)
+    sel = rng.choice(n, min(args.occ_dense, n), replace=False)
+    t_occ, dist = occ_loop(brep, nodes[sel])
+    per = t_occ / sel.size
+    total = per * n
+    gap = np.abs(dist - grid.residual[sel] * grid.size).max() / grid.size
+    print(f"projection, OCC on every face, {sel.size} nodes: {1e3 * per:.1f} ms/node, so about {total:.0f} s "
+          f"for the grid (estimated from the {sel.size} nodes); distances agree with jaxmorph's to "
+          f"{gap:.1e} of the size")
+    print(f"  speed-up against the OCC loop: first call {total / cold:.0f}x, steady {total / warm:.0f}x; "
+          f"target >= 100x on the first call\n")
+
 
 if __name__ == "__main__":
     main()

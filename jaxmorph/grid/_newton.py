@@ -272,10 +272,18 @@ def _derivatives(geom, u, v, p: int, q: int, order: int):
     sv, dv = _basis(v, knots_v, counts[1], q, order)
     nv = counts[1]
     base = (su - p) * nv + (sv - q)
-    idx = base[:, None, None] + (np.arange(p + 1)[:, None] * nv + np.arange(q + 1)[None, :])[None]
-    local = columns[:, idx]  # (nc, M, p + 1, q + 1)
     kls = [(k, l) for k in range(order + 1) for l in range(order + 1 - k)]  # noqa: E741
-    h = {(k, l): jnp.einsum("mi,mj,cmij->mc", du[k], dv[l], local) for (k, l) in kls}
+    # one gather of the (p + 1)(q + 1) local poles per coordinate, then products and sums over
+    # the small trailing axes (an einsum over the gathered blocks became a batched matrix
+    # product of 1 x 4 x 4 blocks per point, several times slower on the CPU)
+    idx = (base[:, None] + (np.arange(p + 1)[:, None] * nv + np.arange(q + 1)[None, :]).reshape(1, -1))
+    h = {kl: [] for kl in kls}
+    for c in range(nc):
+        local = columns[c].at[idx].get(mode="promise_in_bounds").reshape(-1, p + 1, q + 1)
+        rows = [jnp.sum(local * dv[l][:, None, :], axis=-1) for l in range(order + 1)]  # noqa: E741
+        for (k, l) in kls:
+            h[k, l].append(jnp.sum(rows[l] * du[k], axis=-1))
+    h = {kl: jnp.stack(h[kl], axis=-1) for kl in kls}
     if nc == 3:
         out = dict(h)
     else:
@@ -294,7 +302,7 @@ def _derivatives(geom, u, v, p: int, q: int, order: int):
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "newton", "degree_u", "degree_v"))
+@functools.partial(jax.jit, static_argnames=("newton", "degree_u", "degree_v"))
 def _iterate(geom, domain, x, state, iterations: int, angle, newton: bool, degree_u: int, degree_v: int):
     """Up to ``iterations`` iterations on a batch of lanes; ``state`` in, ``state`` out.
 
@@ -388,6 +396,8 @@ def invert_points(surface: NurbsSurface | Geometry, x: np.ndarray, u: np.ndarray
     st = [np.full(c, u[0]), np.full(c, v[0]), np.full(c, np.inf), np.zeros(c), np.zeros(c),
           np.ones(c), np.ones(c, bool), np.zeros(c, bool)]
     angle = jnp.asarray(angle, dtype=jnp.float64)
+    # a few iterations between refills; all of them at once when every point has a lane
+    block = jnp.asarray(max_iterations if m <= c else _BLOCK, dtype=jnp.int32)
     nxt = 0
     while True:
         free = np.flatnonzero(lane < 0)
@@ -403,10 +413,10 @@ def invert_points(surface: NurbsSurface | Geometry, x: np.ndarray, u: np.ndarray
         if not np.any(lane >= 0):
             break
         st[6][lane < 0] = True
-        res = _iterate(arrays, domain, jnp.asarray(xs), tuple(jnp.asarray(a) for a in st), _BLOCK, angle,
+        res = _iterate(arrays, domain, jnp.asarray(xs), tuple(jnp.asarray(a) for a in st), block, angle,
                        bool(newton), geom.degree_u, geom.degree_v)
         st = [np.array(a) for a in jax.device_get(res)]
-        used[lane >= 0] += _BLOCK
+        used[lane >= 0] += int(block)
         retire = (lane >= 0) & (st[6] | (used >= max_iterations))
         r = np.flatnonzero(retire)
         out_u[lane[r]], out_v[lane[r]] = st[0][r], st[1][r]

@@ -68,9 +68,10 @@ def _face_samples(surface, target: int = 8192, cap: int = 1024):
 
     The counts follow the lengths of the iso-parametric lines (measured on
     a coarse grid), so samples are about as far apart along u as along v.
-    A direction with few knot spans gets at least two samples per span;
-    one with many (a dense control net) gets its samples spaced by arc
-    length along the middle iso-line instead, so the number of samples,
+    A direction with up to 128 knot spans gets at least two samples per
+    span (a thin trailing edge then has samples on both sides near its
+    end); one with more (a dense control net) gets them spaced by arc
+    length along its longest iso-line instead, so the number of samples,
     and the cost of the search, does not grow with the control net.
     """
 
@@ -101,7 +102,7 @@ def _face_samples(surface, target: int = 8192, cap: int = 1024):
 
     def axis(br, c, length, steps):
         count = int(np.clip(np.ceil(length / h), 8, cap))
-        if 2 * (br.size - 1) <= max(count, 64):
+        if 2 * (br.size - 1) <= max(count, 256):
             return per_span(br, max(count, 2 * (br.size - 1)))
         # many spans: equal arc length along the iso-line of largest length (at least a
         # quarter of the count uniform in the parameter, for flat stretches)
@@ -370,6 +371,20 @@ def _project(brep: BRep, nodes: np.ndarray, settings: dict, max_iterations: int,
         pair_u.append(u)
         pair_v.append(v)
         pair_d.append(d)
+    # a node's nearest feet still off the surface may be interior local minima (a node near a
+    # thin trailing edge whose nearest sample is on the other side): try other starts too
+    if pair_node:
+        best = np.full(n, np.inf)
+        for cand, d in zip(pair_node, pair_d):
+            np.minimum.at(best, cand, d)
+        for k, (cand, f) in enumerate(zip(pair_node, (int(a[0]) for a in pair_face))):
+            u, v, d, ok = pair_u[k], pair_v[k], pair_d[k], pair_ok[k]
+            again = np.flatnonzero((d > band) & (d <= best[cand] + band))
+            if again.size:
+                uu, vv, pts, diam = samples[f]
+                reach = d0[cand[again]] + band + diam
+                _restart(brep.faces[f].surface, geoms[f], x[cand[again]], reach, uu, vv, pts, again, u, v, d,
+                         ok, max_iterations)
     bar(n_all, "feet found")
     pair_node = np.concatenate(pair_node)
     pair_face = np.concatenate(pair_face)
