@@ -10,6 +10,8 @@ from ._constraints import point_offset as point_offset
 from ._constraints import thickness as thickness
 from ._constraints import volume as volume
 from ._constraints import volume_breakpoints as volume_breakpoints
+from ._constraints_3d import Toothpicks as Toothpicks
+from ._constraints_3d import thickness_3d as thickness_3d
 from ._effectiveness import parametric_effectiveness as parametric_effectiveness
 from ._output_set import Linearization as Linearization
 from ._output_set import OutputSet as OutputSet
@@ -30,12 +32,14 @@ __all__ = [
     "Linearization",
     "OutputSet",
     "Parameterization",
+    "Toothpicks",
     "check_gradient",
     "area",
     "min_distance",
     "parametric_effectiveness",
     "point_offset",
     "thickness",
+    "thickness_3d",
     "volume",
     "volume_breakpoints",
 ]
