@@ -91,6 +91,12 @@ def test_domain_model_returns_the_grid_at_b0(domain):
     at_zero = jax.jit(lambda d: grid.update(jm.morph_brep(brep, morph, [d], deformable=wing)))
     x0 = np.asarray(at_zero(jnp.zeros((3, 3))))
     assert np.linalg.norm(x0 - nodes, axis=1).max() <= 1e-12 * grid.size
+    # and through a Parameterization (the path of issue 21's report), the grid passed as nodes
+    step = jm.MorphStep(np.array([[0.0, 0.0, 0.0], [1.0, 3.0, 0.1], [0.5, 1.5, 0.0]]), "wendland_c2", 4.0)
+    param = jm.Parameterization(brep, jm.DesignSpace([step], [jm.Dof(0, 1, "z", 0.05)]), deformable=wing,
+                                surface_grid=nodes)
+    x0 = np.asarray(param.surface_nodes(np.zeros(1)))
+    assert np.linalg.norm(x0 - nodes, axis=1).max() <= 1e-12 * grid.size
 
 
 # -- coincident nodes ------------------------------------------------------------------------
