@@ -20,6 +20,13 @@ the residual is normal to the surface within ``angle``; a last step below
 1e-8 of the size (after which the error is of order 1e-16) is taken without
 evaluating the surface again, the residual coming from the linear model.
 
+The surface is passed as arrays (`Geometry`: poles relative to one of them,
+knots padded with +inf to a power of two), evaluated by a binary search for
+the knot span and the Cox--de Boor recursion on arrays, so the compiled
+kernel depends on the degrees and padded sizes only (`face_geometries`
+raises degrees up to 3 to 3 and pads a model's faces alike: one compile for
+most models), and a point costs the same on a 4 x 4 net as on a 83 x 510 one.
+
 Bounds are handled by an *active set*: a parameter that sits on a bound
 with the gradient pushing it outwards is frozen and the step is solved for
 the other one alone, so a foot on the domain boundary is the exact

@@ -22,6 +22,12 @@ Steps (numpy/scipy set-up around one JAX kernel):
 5. A node's faces: the nearest accepted foot, plus every other accepted foot
    within ``band`` more whose node sits on one of that face's edges (a
    joint node: it gets all its faces).
+
+Coincident nodes are found first (`_coincident`); only the lowest-numbered
+node of each group is projected and the others get its pairs.  Distances
+are relative to the size of the faces the nodes lie on; the accepted
+residual follows the CAD's tolerances (`ProjectedGrid.limit`), and
+`_report` warns once for nodes up to 10x it and raises beyond.
 """
 
 from __future__ import annotations
