@@ -183,3 +183,27 @@ def test_one_finite_difference_step_default(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(text)
     assert load_case(case).check["step"] == default
+
+
+# ---------------------------------------------------------------- write_step refuses broken models
+
+
+def test_write_step_refuses_a_blown_up_face_and_writes_nothing(wing, tmp_path):
+    from jaxmorph.io import check_step, write_step
+
+    cap = 3  # the planar tip cap
+    surface = wing.faces[cap].surface
+    centre = jnp.mean(surface.control_points.reshape(-1, 3), axis=0)
+    surfaces = [f.surface for f in wing.faces]
+    surfaces[cap] = jm.NurbsSurface(centre + 20.0 * (surface.control_points - centre), surface.knots_u,
+                                    surface.knots_v, surface.degree_u, surface.degree_v, surface.weights)
+    blown = wing.with_surfaces(surfaces)
+    target = tmp_path / "blown.step"
+    refused = r"blown\.step: not written: .*face 3's area went from .* \(more than a factor 10, AREA_FACTOR\)"
+    with pytest.raises(ValueError, match=refused + r".*check=False"):
+        write_step(blown, target)
+    assert not target.exists() and not list(tmp_path.iterdir())  # no temporary file left either
+    write_step(wing, tmp_path / "wing.step")  # the unmorphed model passes its own checks
+    assert check_step(tmp_path / "wing.step").valid
+    write_step(blown, target, check=False)
+    assert target.exists()

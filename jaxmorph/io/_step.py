@@ -90,6 +90,7 @@ from OCP.XCAFDoc import XCAFDoc_ColorSurf, XCAFDoc_DocumentTool
 from ..brep import BRep
 from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step
 from ._files import atomic_output, same_file
+from ._write_checks import written_problems
 
 __all__ = ["LENGTH_UNITS", "read_iges", "read_step", "write_step"]
 
@@ -464,7 +465,7 @@ def _transfer_fails(reader, limit: int = 5) -> str:
     return "; ".join(found[:limit])
 
 
-def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
+def write_step(brep: BRep, path, overwrite_input: bool = False, *, check: bool = True) -> Path:
     """Write a `BRep` to a STEP file, geometry taken from its current arrays.
 
     The topology is the BRep's (for a BRep read from a file: the source
@@ -479,6 +480,13 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
         path: the file to write (its folder must exist).
         overwrite_input: allow writing over the file the BRep was read from
             (``brep.name``); refused otherwise.
+        check: re-read the written file with OpenCASCADE before it appears
+            and refuse it (ValueError, nothing written) when OCC calls it
+            invalid (the message names the faces and OCC's statuses), when
+            its face count differs from the model's, or, for a model read
+            from a file, when a face's area changes by more than a factor
+            10 or the solids' volume by more than a factor 2 against that
+            file (``jaxmorph.io._write_checks``).  ``False`` writes anyway.
 
     Returns the written path.  Atomic: on any failure no file is left.
     """
@@ -506,6 +514,13 @@ def write_step(brep: BRep, path, overwrite_input: bool = False) -> Path:
             _write_labelled_shape(shape, labels, tmp, unit, path)
         else:
             _write_shape(shape, tmp, unit, path)
+        if check:
+            source = brep.source.shape if brep.source is not None else None
+            with _cascade_unit_mm():
+                problems = written_problems(tmp, source, len(brep.faces), LENGTH_UNITS[unit].mm)
+            if problems:
+                raise ValueError(f"{path}: not written: " + "; ".join(problems)
+                                 + " (write_step(..., check=False) writes it anyway)")
     return path
 
 
