@@ -137,14 +137,19 @@ def naca_sens(naca):
     return read_su2_sensitivity(NACA_ADJ, naca, "airfoil", config=NACA_CFG)
 
 
+def _file_reference(path: Path, mesh: Mesh, marker: str) -> tuple[np.ndarray, np.ndarray]:
+    """s_i by wall node and SU2's vertex normal N_i (into the flow, |N_i| its dual length), from the
+    files alone."""
+    columns = _su2_columns(path)
+    s = dict(zip(columns["PointID"].astype(int), columns["Surface_Sensitivity"]))
+    normals = _su2_vertex_normals(mesh, marker)
+    nodes = mesh.marker_nodes(marker)
+    return np.array([s[i] for i in nodes]), np.array([normals[i] for i in nodes])
+
+
 @pytest.fixture(scope="module")
 def naca_reference(naca):
-    """s_i by wall node, and SU2's vertex normal N_i (into the flow), from the files alone."""
-    columns = _su2_columns(NACA_ADJ)
-    s = dict(zip(columns["PointID"].astype(int), columns["Surface_Sensitivity"]))
-    normals = _su2_vertex_normals(naca, "airfoil")
-    nodes = naca.marker_nodes("airfoil")
-    return np.array([s[i] for i in nodes]), np.array([normals[i] for i in nodes])
+    return _file_reference(NACA_ADJ, naca, "airfoil")
 
 
 # ---------------------------------------------------------------- NACA 0012: the convention
@@ -219,12 +224,7 @@ def test_hicks_henne_gradient_matches_su2_finite_differences(naca, naca_sens):
 
 @pytest.fixture(scope="module")
 def rae_reference(rae):
-    """s_i by wall node and SU2's vertex normal N_i (into the flow, |N_i| its dual length), from the files."""
-    columns = _su2_columns(RAE_ADJ)
-    s = dict(zip(columns["PointID"].astype(int), columns["Surface_Sensitivity"]))
-    normals = _su2_vertex_normals(rae, "AIRFOIL")
-    nodes = rae.marker_nodes("AIRFOIL")
-    return np.array([s[i] for i in nodes]), np.array([normals[i] for i in nodes])
+    return _file_reference(RAE_ADJ, rae, "AIRFOIL")
 
 
 def test_rae2822_sens_geo_is_minus_the_dual_length_weighted_sum(rae_reference):
