@@ -61,6 +61,20 @@ def steady(fn, repeats):
     return first, min(times), float(np.median(times))
 
 
+
+def _time_projection(brep, nodes, repeats: int):
+    """The grid, the first call's time (compilation included, caches cleared) and the best steady time."""
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    grid = project_surface_grid(brep, nodes, progress=False)
+    cold = time.perf_counter() - t0
+    warm = []
+    for _ in range(max(1, repeats // 2)):
+        t0 = time.perf_counter()
+        grid = project_surface_grid(brep, nodes, progress=False)
+        warm.append(time.perf_counter() - t0)
+    return grid, cold, min(warm)
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=float, default=0.0118, help="gmsh element size (0.0118: ~1e5 nodes)")
@@ -83,16 +97,7 @@ def main(argv=None):
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; shared machine, timings are noisy\n")
 
     # -- projection --------------------------------------------------------------------------
-    jax.clear_caches()
-    t0 = time.perf_counter()
-    grid = project_surface_grid(brep, nodes, progress=False)
-    cold = time.perf_counter() - t0
-    warm = []
-    for _ in range(max(1, args.repeats // 2)):
-        t0 = time.perf_counter()
-        grid = project_surface_grid(brep, nodes, progress=False)
-        warm.append(time.perf_counter() - t0)
-    warm = min(warm)
+    grid, cold, warm = _time_projection(brep, nodes, args.repeats)
     inner = mesh.dim == 2
     print(f"projection, jaxmorph: first call {cold:.2f} s ({1e6 * cold / n:.1f} us/node, compilation "
           f"included), steady {warm:.2f} s ({1e6 * warm / n:.2f} us/node)")
@@ -200,16 +205,7 @@ def dense_wing(args, gmsh_per_node: float):
     nets = " + ".join(f"{a}x{b}" for a, b in (f.surface.control_points.shape[:2] for f in brep.faces))
     print(f"dense wing (issue 21): {len(brep.faces)} faces, control nets {nets}; {starts.size}-block "
           f"grid of {n} nodes ({time.perf_counter() - t0:.1f} s to build)")
-    jax.clear_caches()
-    t0 = time.perf_counter()
-    grid = project_surface_grid(brep, nodes, progress=False)
-    cold = time.perf_counter() - t0
-    warm = []
-    for _ in range(max(1, args.repeats // 2)):
-        t0 = time.perf_counter()
-        grid = project_surface_grid(brep, nodes, progress=False)
-        warm.append(time.perf_counter() - t0)
-    warm = min(warm)
+    grid, cold, warm = _time_projection(brep, nodes, args.repeats)
     back = np.linalg.norm(np.asarray(grid.update(brep)) - nodes, axis=1).max() / grid.size
     print(f"projection, jaxmorph: first call {cold:.2f} s ({1e6 * cold / n:.1f} us/node, compilation "
           f"included), steady {warm:.2f} s ({1e6 * warm / n:.2f} us/node: {warm / n / gmsh_per_node:.2f}x "
