@@ -225,6 +225,17 @@ def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):
     return P + S_g @ (dG * gm) + S_n @ dN
 
 
+def _user_stacklevel() -> int:
+    """The ``stacklevel`` that points a warning at the caller's code, past jaxmorph's and equinox's
+    frames (a Module's ``__init__`` runs under equinox's metaclass)."""
+    import sys
+
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_globals.get("__name__", "").split(".")[0] in ("jaxmorph", "equinox"):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def _warn_open_edges(reference: BRep, chosen, junctions, shared) -> tuple[int, ...]:
     """Edges from a deformable face to a face that neither moves nor is re-trimmed: one warning."""
     chosen = set(chosen)
@@ -241,7 +252,7 @@ def _warn_open_edges(reference: BRep, chosen, junctions, shared) -> tuple[int, .
             "surface and are not re-trimmed: where the morph moves those edges, the kept faces no longer "
             "meet them and no repair can close the gap.  Re-trim against those faces (Parameterization's "
             f"retrim={sorted(others)}, G0Repair's fixed=) or make them deformable",
-            UserWarning, stacklevel=3)
+            UserWarning, stacklevel=_user_stacklevel())
     return tuple(open_edges)
 
 
@@ -693,7 +704,7 @@ class G0Repair(eqx.Module):
             if on_error == "raise":
                 raise RepairError("\n".join(messages))
             for m in messages:
-                warnings.warn(m, UserWarning, stacklevel=2)
+                warnings.warn(m, UserWarning, stacklevel=_user_stacklevel())
         return messages
 
     def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
