@@ -92,12 +92,17 @@ def _tip_morph():
     return jm.DesignSpace([step], [jm.Dof(0, 0, "z", scale=0.05), jm.Dof(0, 1, "z", scale=0.05)])
 
 
-def test_a_forced_huge_correction_raises_repair_error(wing):
+@pytest.fixture(scope="module")
+def forced(wing):
+    """gamma="weighted" without a singular-value cutoff (rcond=0): the tip cap's problem is ill-posed."""
+    options = {"gamma": "weighted", "rcond": 0.0, "max_rounds": 3}
+    return jm.Parameterization(wing, _tip_morph(), repair="g0", g0_options=options)
+
+
+def test_a_forced_huge_correction_raises_repair_error(wing, forced):
     """gamma="weighted" without a singular-value cutoff (rcond=0) corrects the wing's planar tip cap
     by hundreds of times the morph: refused by default, a warning on request, never silent."""
-    design = _tip_morph()
-    options = {"gamma": "weighted", "rcond": 0.0, "max_rounds": 3}
-    param = jm.Parameterization(wing, design, repair="g0", g0_options=options)
+    design, param = forced.design, forced
     g0 = param.g0
     morphed = jm.morph_brep(g0.reference, design.morph, design.displacements(jnp.ones(2)), None)
     moved = max(float(jnp.max(jnp.abs(morphed.faces[f].surface.control_points
@@ -119,6 +124,18 @@ def test_a_forced_huge_correction_raises_repair_error(wing):
         param.control_points(np.ones(2))
     with pytest.raises(jm.RepairError, match="beyond max_correction"):
         param.jacobian(0.5 * np.ones(2), output="control_points")
+
+
+def test_output_sets_check_the_repair_too(forced):
+    """`OutputSet` (behind the OpenMDAO component) runs the same bounds check as `Parameterization`."""
+    from jaxmorph.design import OutputSet
+
+    outputs = OutputSet(forced, {"cp": "control_points"})
+    with pytest.raises(jm.RepairError, match="beyond max_correction"):
+        outputs.values(0.8 * np.ones(2))
+    with pytest.raises(jm.RepairError, match="beyond max_correction"):
+        outputs.linearize(0.7 * np.ones(2))
+    assert np.all(np.isfinite(np.asarray(outputs.values(np.zeros(2))["cp"])))
 
 
 def test_repair_arguments_are_checked(wing):

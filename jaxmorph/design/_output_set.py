@@ -83,6 +83,31 @@ class _ModelStage:
     def arrays(self, stages, b):
         return eqx.filter(self.parameterization._model(stages, b), eqx.is_inexact_array)
 
+    def checked(self, stages, b):
+        """`arrays` and the G0 repair's `G0Corrections` (None without G0), for the host-side bounds check."""
+        found: list = []
+        model = self.parameterization._model(stages, b, found)
+        return eqx.filter(model, eqx.is_inexact_array), (found[0] if found else None)
+
+    def check(self, stages, b):
+        """Stage 1's arrays at b, its G0 corrections checked on the host (`G0Repair.check`: a
+        `RepairError`, or a warning, for a correction out of bounds), as `Parameterization` does."""
+        arrays, corrections = self.compiled("checked")(stages, b)
+        p = self.parameterization
+        if corrections is not None:
+            p._stages.g0.check(corrections)
+            p._checked_b = np.asarray(b)
+        return arrays
+
+    def ensure_checked(self, stages, b) -> None:
+        """Run `check` at b unless this b has been checked already (derivatives carry no check)."""
+        p = self.parameterization
+        if p._stages.g0 is None:
+            return
+        last = getattr(p, "_checked_b", None)
+        if last is None or last.shape != b.shape or not np.array_equal(last, np.asarray(b)):
+            self.check(stages, b)
+
     def static(self):
         """The model's static part (topology, degrees, knots): the reference's, same structure."""
         if self._static is None:
@@ -107,6 +132,8 @@ class _ModelStage:
         f = self.arrays
         if kind == "value":
             fn = eqx.filter_jit(f)
+        elif kind == "checked":
+            fn = eqx.filter_jit(self.checked)
         elif kind == "jvp":
             fn = eqx.filter_jit(lambda s, b, db: jax.jvp(lambda x: f(s, x), (b,), (db,)))
         elif kind == "jacobian":
@@ -282,6 +309,8 @@ class OutputSet:
         f = out.fn
         if kind == "value":
             fn = eqx.filter_jit(f)
+        elif kind == "checked":
+            fn = eqx.filter_jit(self.checked)
         elif kind == "jvp":
             fn = eqx.filter_jit(lambda s, a, b, da, db: jax.jvp(lambda x, y: f(s, x, y), (a, b), (da, db))[1])
         elif kind == "jacobian":
@@ -305,7 +334,7 @@ class OutputSet:
         p = self.parameterization
         b = p._b(b)
         names = self._names(names)
-        arrays = self._stage("value")(p._stages, b) if any(self._outputs[n].needs_model for n in names) \
+        arrays = self._model.check(p._stages, b) if any(self._outputs[n].needs_model for n in names) \
             else None
         return {n: self._stage2(n, "value")(p._stages, arrays, b) for n in names}
 
@@ -316,6 +345,7 @@ class OutputSet:
         names = self._names(names)
         arrays = tangent = None
         if any(self._outputs[n].needs_model for n in names):
+            self._model.ensure_checked(p._stages, b)
             arrays, tangent = self._stage("jvp")(p._stages, b, db)
         return {n: self._stage2(n, "jvp")(p._stages, arrays, b, tangent, db) for n in names}
 
@@ -326,7 +356,7 @@ class OutputSet:
         names = self._names(names)
         arrays = columns = None
         if any(self._outputs[n].needs_model for n in names):
-            arrays = self._stage("value")(p._stages, b)
+            arrays = self._model.check(p._stages, b)
             columns = self._stage("jacobian")(p._stages, b)
         return {n: self._stage2(n, "jacobian")(p._stages, arrays, b, columns) for n in names}
 
@@ -334,6 +364,7 @@ class OutputSet:
         """Stage 1's forward pass at b with its residuals kept, for any number of `Linearization.vjp`."""
         p = self.parameterization
         b = p._b(b)
+        self._model.ensure_checked(p._stages, b)
         arrays, pullback = self._stage("linearize")(p._stages, b)
         return Linearization(self, b, arrays, pullback)
 
