@@ -62,6 +62,17 @@ def steady(fn, repeats):
 
 
 
+
+def _occ_projectors(brep) -> list:
+    """One OCC point-on-surface projector per face, initialized once."""
+    occ = []
+    for face in brep.faces:
+        s = surface_to_occ(face.surface)
+        proj = GeomAPI_ProjectPointOnSurf()
+        proj.Init(s, *s.Bounds())
+        occ.append(proj)
+    return occ
+
 def _time_projection(brep, nodes, repeats: int):
     """The grid, the first call's time (compilation included, caches cleared) and the best steady time."""
     jax.clear_caches()
@@ -106,12 +117,7 @@ def main(argv=None):
 
     rng = np.random.default_rng(0)
     sel = rng.choice(n, min(args.occ, n), replace=False)
-    occ = []
-    for face in brep.faces:
-        s = surface_to_occ(face.surface)
-        proj = GeomAPI_ProjectPointOnSurf()
-        proj.Init(s, *s.Bounds())
-        occ.append(proj)
+    occ = _occ_projectors(brep)
     ours = grid.residual[sel] * diag
     t0 = time.perf_counter()
     own = np.full(sel.size, np.inf)
@@ -177,12 +183,7 @@ def main(argv=None):
 
 def occ_loop(brep, nodes):
     """Nearest foot of every node over every face by OCC (projectors made once): (seconds, distances)."""
-    occ = []
-    for face in brep.faces:
-        s = surface_to_occ(face.surface)
-        proj = GeomAPI_ProjectPointOnSurf()
-        proj.Init(s, *s.Bounds())
-        occ.append(proj)
+    occ = _occ_projectors(brep)
     out = np.full(nodes.shape[0], np.inf)
     t0 = time.perf_counter()
     for k, x in enumerate(nodes):

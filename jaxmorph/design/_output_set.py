@@ -93,19 +93,12 @@ class _ModelStage:
         """Stage 1's arrays at b, its G0 corrections checked on the host (`G0Repair.check`: a
         `RepairError`, or a warning, for a correction out of bounds), as `Parameterization` does."""
         arrays, corrections = self.compiled("checked")(stages, b)
-        p = self.parameterization
-        if corrections is not None:
-            p._stages.g0.check(corrections)
-            p._checked_b = np.asarray(b)
+        self.parameterization._check_corrections(corrections, b)
         return arrays
 
     def ensure_checked(self, stages, b) -> None:
         """Run `check` at b unless this b has been checked already (derivatives carry no check)."""
-        p = self.parameterization
-        if p._stages.g0 is None:
-            return
-        last = getattr(p, "_checked_b", None)
-        if last is None or last.shape != b.shape or not np.array_equal(last, np.asarray(b)):
+        if self.parameterization._needs_check(b):
             self.check(stages, b)
 
     def static(self):
@@ -309,8 +302,6 @@ class OutputSet:
         f = out.fn
         if kind == "value":
             fn = eqx.filter_jit(f)
-        elif kind == "checked":
-            fn = eqx.filter_jit(self.checked)
         elif kind == "jvp":
             fn = eqx.filter_jit(lambda s, a, b, da, db: jax.jvp(lambda x, y: f(s, x, y), (a, b), (da, db))[1])
         elif kind == "jacobian":

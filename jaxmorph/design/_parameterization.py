@@ -481,17 +481,25 @@ class Parameterization:
                 return model, nodes, (found[0] if found else None)
             fn = self._compiled[("forward", None)] = eqx.filter_jit(forward)
         model, nodes, corrections = fn(self._stages, b)
+        self._check_corrections(corrections, b)
+        return model, nodes
+
+    def _check_corrections(self, corrections, b: Array) -> None:
+        """`G0Repair.check` on the host for the corrections at b (None: no G0 repair); b is recorded."""
         if corrections is not None:
             self._stages.g0.check(corrections)
             self._checked_b = np.asarray(b)
-        return model, nodes
+
+    def _needs_check(self, b: Array) -> bool:
+        """Whether the G0 repair's corrections at b are still to be checked (not yet checked there)."""
+        if self._stages.g0 is None or self.is_curves:
+            return False
+        last = getattr(self, "_checked_b", None)
+        return last is None or last.shape != b.shape or not np.array_equal(last, np.asarray(b))
 
     def _guard(self, b: Array) -> None:
         """Check the G0 repair's corrections at b once (derivatives do not carry the check)."""
-        if self._stages.g0 is None or self.is_curves:
-            return
-        last = getattr(self, "_checked_b", None)
-        if last is None or last.shape != b.shape or not np.array_equal(last, np.asarray(b)):
+        if self._needs_check(b):
             self._forward(b)
 
     def _model_jit(self, b: Array):
