@@ -27,7 +27,8 @@ Formats
 * VTU (``.vtu``): meshio, binary.  Markers are written as extra cell blocks
   with one cell-data array ``marker:<name>`` per marker (1 on its cells),
   which ParaView shows as fields; a VTU without such arrays gives its
-  lower-dimensional cells as one marker ``"boundary"``.
+  lower-dimensional cells as one marker ``"boundary"``.  ``point_data``
+  (node fields such as the displacement) is written and read back.
 * Gmsh (``.msh``): meshio; written as MSH 2.2 (meshio's MSH 4.1 writer
   needs entity data a plain mesh does not have), read in any version meshio
   reads.  Markers are physical groups of lower dimension, named through
@@ -124,6 +125,10 @@ class Mesh:
         layout: the CGNS file whose layout (zones, sections, boundary
             conditions) these nodes follow; kept by `with_points`, so that
             `write_mesh` can write a morphed grid back as CGNS.
+        point_data: named fields on the nodes, each (N,) or (N, k) float64
+            (e.g. ``"displacement"``), written to VTU and Gmsh (ParaView shows
+            them) and read back from VTU; SU2 and CGNS do not store them.
+            `with_points` drops them (they describe one set of coordinates).
     """
 
     points: np.ndarray
@@ -132,6 +137,7 @@ class Mesh:
     source: str | None = None
     zones: dict[str, Zone] = dataclasses.field(default_factory=dict)
     layout: str | None = None
+    point_data: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         points = np.asarray(self.points, dtype=np.float64)
@@ -151,6 +157,14 @@ class Mesh:
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "markers", markers)
         object.__setattr__(self, "zones", zones)
+        fields = {}
+        for name, value in dict(self.point_data).items():
+            value = np.asarray(value, dtype=np.float64)
+            if value.ndim not in (1, 2) or value.shape[0] != n:
+                raise ValueError(f"point_data[{name!r}] must have shape ({n},) or ({n}, k), "
+                                 f"got {value.shape}")
+            fields[str(name)] = value
+        object.__setattr__(self, "point_data", fields)
 
     @property
     def dim(self) -> int:
@@ -270,11 +284,16 @@ def read_mesh(path, file_format: str | None = None) -> Mesh:
         for tag in np.unique(label):
             name = names.get(int(tag), str(int(tag)) if fmt != "vtu" else "boundary")
             markers.setdefault(name, {}).setdefault(block.type, []).append(data[label == tag])
+    fields = {}
+    if fmt == "vtu":
+        fields = {str(k): np.asarray(v, dtype=np.float64) for k, v in raw.point_data.items()
+                  if np.issubdtype(np.asarray(v).dtype, np.number)}
     return Mesh(
         points,
         {t: np.concatenate(v) for t, v in cells.items()},
         {n: {t: np.concatenate(v) for t, v in m.items()} for n, m in markers.items()},
         source=str(path),
+        point_data=fields,
     )
 
 
@@ -437,7 +456,7 @@ def _write_meshio(mesh: Mesh, tmp: str, fmt: str) -> None:
             ]
             for k, name in enumerate(mesh.markers, start=1)
         }
-        out = meshio.Mesh(points, blocks, cell_data=cell_data)
+        out = meshio.Mesh(points, blocks, cell_data=cell_data, point_data=dict(mesh.point_data))
         meshio.write(tmp, out, file_format="vtu", binary=True)
         return
     domain_tag = len(mesh.markers) + 1
@@ -450,6 +469,6 @@ def _write_meshio(mesh: Mesh, tmp: str, fmt: str) -> None:
         dim = max((_TOPOLOGICAL_DIM.get(t, 3) for t in m), default=max(top - 1, 0))
         field_data[name] = np.array([k, dim])
     out = meshio.Mesh(points, blocks, cell_data={"gmsh:physical": tags, "gmsh:geometrical": tags},
-                      field_data=field_data)
+                      field_data=field_data, point_data=dict(mesh.point_data))
     with _quiet_meshio():
         meshio.write(tmp, out, file_format="gmsh22", binary=True)
