@@ -316,11 +316,38 @@ def test_demo_pieces_on_the_small_case(small, demo_run):
     inside = np.load(small / "inside_a_face.npy")
     assert inside.sum() > 50 and distance[inside].max() <= 1e-9 * diagonal
     assert distance.max() <= report["continuity"]["repaired"]["max_g0"]
+    # the displacement as point fields for ParaView, equal to the nodes' motion
+    fields = moved.point_data
+    assert {"displacement", "displacement_magnitude"} <= set(fields)
+    np.testing.assert_array_equal(fields["displacement"], moved.points - reference.points)
+    np.testing.assert_array_equal(fields["displacement_magnitude"],
+                                  np.linalg.norm(moved.points - reference.points, axis=1))
     assert (out / "before_after.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "report.json").read_text())["outputs"]["picture"].endswith("before_after.png")
     assert (out / "surface_projection.npz").is_file() and report["grid"]["cache_reused"] is False
     assert set(report["timings_s"]) >= {"setup_s", "morph_s", "continuity_s"}
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
+
+
+def test_node_fields_with_a_sensitivity():
+    """dF/dx and its normal component beside the displacement (NumPy only, nothing compiled)."""
+    from jaxmorph.cli._run import Grids, node_fields, node_normals
+
+    # two triangles of the plane z = 0, wound counter-clockwise seen from +z
+    reference = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]])
+    cells = {"triangle": np.array([[0, 1, 2], [0, 2, 3]])}
+    grids = Grids(reference, cells, None, None, "wall")
+    moved = reference + [0.0, 0.0, 0.25]
+    normals = node_normals(moved, cells)
+    np.testing.assert_allclose(normals[:4], np.tile([0.0, 0, 1], (4, 1)))
+    assert not normals[4].any()  # in no cell
+    dfdx = np.arange(15, dtype=float).reshape(5, 3)
+    f = node_fields(grids, moved, dfdx)
+    np.testing.assert_array_equal(f["displacement"], moved - reference)
+    np.testing.assert_array_equal(f["dFdx"], dfdx)
+    np.testing.assert_allclose(f["dFdx_normal"], np.r_[dfdx[:4, 2], 0.0])
+    with pytest.raises(ValueError, match="dfdx"):
+        node_fields(grids, moved, dfdx[:3])
 
 
 def test_morph_writes_outputs_and_reuses_the_cache(small, demo_run, capsys):

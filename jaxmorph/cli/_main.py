@@ -74,7 +74,10 @@ def _summary(report: dict) -> None:
 def _demo(args: argparse.Namespace) -> int:
     from ._demo import run_demo
 
-    _summary(run_demo(args.out, progress=not args.quiet))
+    report = run_demo(args.out, progress=not args.quiet, profile=args.profile)
+    _summary(report)
+    if args.profile:
+        print(report["profile_text"])
     return 0
 
 
@@ -141,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the bundled wing-body case (morph, repair, re-trim, grid)")
     demo.add_argument("--out", default="jaxmorph-demo", help="output folder (default ./jaxmorph-demo)")
     demo.add_argument("--quiet", action="store_true", help="no progress display")
+    demo.add_argument("--profile", action="store_true",
+                      help="print, per stage, JAX's tracing, lowering and compile time against the rest")
     demo.set_defaults(func=_demo)
 
     def case_command(name, help_text, func):

@@ -163,10 +163,115 @@ def _build(case: Case, grids: Grids | None, cache: bool):
 # ----------------------------------------------------------------------------- progress
 
 
-class Stages:
-    """A rich progress bar over named stages, with the time of each (``timings``)."""
+_TRACE = "/jax/core/compile/jaxpr_trace_duration"
+_LOWER = "/jax/core/compile/jaxpr_to_mlir_module_duration"
+_COMPILE = "/jax/core/compile/backend_compile_duration"
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
 
-    def __init__(self, title: str, total: int, enabled: bool = True):
+
+class JaxClock:
+    """Where JAX's time goes, from ``jax.monitoring``: tracing, lowering and XLA compiles by function.
+
+    ``records`` holds ``(stage, kind, function, seconds)`` for every top-level
+    trace (``"trace"``), lowering to MLIR (``"lower"``) and XLA compile or
+    cache load (``"compile"``); ``hits`` counts persistent-cache hits per
+    stage.  Whatever is not one of these is running (and Python) time.
+    Listeners are removed by `close`.
+    """
+
+    _KINDS = {_TRACE: "trace", _LOWER: "lower", _COMPILE: "compile"}
+
+    def __init__(self):
+        import jax
+
+        self.stage = "(before)"
+        self.records: list[tuple[str, str, str, float]] = []
+        self.hits: dict[str, int] = {}
+        self._monitoring = jax.monitoring
+        jax.monitoring.register_event_duration_secs_listener(self._on_duration)
+        jax.monitoring.register_event_listener(self._on_event)
+
+    def _on_duration(self, event, duration, **kw):
+        kind = self._KINDS.get(event)
+        if kind is not None:
+            self.records.append((self.stage, kind, str(kw.get("fun_name", "?")), float(duration)))
+
+    def _on_event(self, event, **kw):
+        if event == _CACHE_HIT:
+            self.hits[self.stage] = self.hits.get(self.stage, 0) + 1
+
+    def close(self) -> None:
+        for remove, listener in ((self._monitoring.unregister_event_duration_listener, self._on_duration),
+                                 (self._monitoring.unregister_event_listener, self._on_event)):
+            with contextlib.suppress(Exception):
+                remove(listener)
+
+    def by_stage(self, timings: dict[str, float]) -> dict[str, dict]:
+        """Per stage: wall, trace / lower / compile seconds and counts, cache hits, and the rest (run)."""
+        out = {}
+        for stage, wall in timings.items():
+            row = {"wall_s": wall, "cache_hits": self.hits.get(stage, 0)}
+            spent = 0.0
+            for kind in ("trace", "lower", "compile"):
+                times = [t for s, k, _, t in self.records if s == stage and k == kind]
+                row[f"{kind}_s"], row[f"{kind}_n"] = round(sum(times), 3), len(times)
+                spent += sum(times)
+            row["run_s"] = round(max(wall - spent, 0.0), 3)
+            out[stage] = row
+        return out
+
+    def repeated(self, kind: str = "trace") -> list[tuple[str, int, float]]:
+        """Functions traced (or compiled) more than once: name, count, seconds, costliest first."""
+        seen: dict[str, list[float]] = {}
+        for _, k, name, t in self.records:
+            if k == kind:
+                seen.setdefault(name, []).append(t)
+        rows = [(n, len(ts), sum(ts)) for n, ts in seen.items() if len(ts) > 1]
+        return sorted(rows, key=lambda r: -r[2])
+
+    def table(self, timings: dict[str, float], top: int = 8) -> str:
+        """The printed profile: one line per stage, the totals, then the costliest functions."""
+        rows = self.by_stage(timings)
+        head = f"{'stage':16s} {'wall':>7s} {'trace':>13s} {'lower':>13s} {'compile/load':>14s} " \
+               f"{'hits':>5s} {'run':>7s}"
+        lines = ["profile (seconds; (n) = count; run = wall less trace, lower and compile)", head]
+        total = {k: 0.0 for k in ("wall_s", "trace_s", "lower_s", "compile_s", "run_s")}
+        counts = {k: 0 for k in ("trace_n", "lower_n", "compile_n", "cache_hits")}
+        for stage, r in rows.items():
+            lines.append(f"{stage:16s} {r['wall_s']:7.2f} {r['trace_s']:7.2f} ({r['trace_n']:3d}) "
+                         f"{r['lower_s']:7.2f} ({r['lower_n']:3d}) "
+                         f"{r['compile_s']:8.2f} ({r['compile_n']:3d}) "
+                         f"{r['cache_hits']:5d} {r['run_s']:7.2f}")
+            for k in total:
+                total[k] += r[k]
+            for k in counts:
+                counts[k] += r[k]
+        lines.append(f"{'total':16s} {total['wall_s']:7.2f} {total['trace_s']:7.2f} ({counts['trace_n']:3d}) "
+                     f"{total['lower_s']:7.2f} ({counts['lower_n']:3d}) {total['compile_s']:8.2f} "
+                     f"({counts['compile_n']:3d}) {counts['cache_hits']:5d} {total['run_s']:7.2f}")
+        for kind in ("trace", "compile"):
+            cost: dict[tuple[str, str], list[float]] = {}
+            for stage, k, name, t in self.records:
+                if k == kind:
+                    cost.setdefault((stage, name), []).append(t)
+            worst = sorted(cost.items(), key=lambda kv: -sum(kv[1]))[:top]
+            lines.append(f"costliest {kind}s: " + ", ".join(
+                f"{name} [{stage}] {sum(ts):.2f} s" + (f" ({len(ts)}x)" if len(ts) > 1 else "")
+                for (stage, name), ts in worst))
+        twice = self.repeated("trace")[:top]
+        if twice:
+            lines.append("traced more than once: " + ", ".join(f"{n} {c}x {t:.2f} s" for n, c, t in twice))
+        return "\n".join(lines)
+
+
+class Stages:
+    """A rich progress bar over named stages, with the time of each (``timings``).
+
+    ``profile=True`` also records, per stage, JAX's tracing, lowering and
+    compile time (`JaxClock`, in ``clock``; ``jaxmorph demo --profile``).
+    """
+
+    def __init__(self, title: str, total: int, enabled: bool = True, profile: bool = False):
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
         self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
@@ -175,6 +280,7 @@ class Stages:
         self.title = title
         self.total = total
         self.timings: dict[str, float] = {}
+        self.clock = JaxClock() if profile else None
 
     def __enter__(self):
         self.progress.__enter__()
@@ -182,16 +288,22 @@ class Stages:
         return self
 
     def __exit__(self, *exc):
+        if self.clock is not None:
+            self.clock.close()
         return self.progress.__exit__(*exc)
 
     @contextlib.contextmanager
     def __call__(self, key: str, description: str):
         self.progress.update(self.task, description=f"{self.title}: {description}")
+        if self.clock is not None:
+            self.clock.stage = key
         t = time.perf_counter()
         try:
             yield
         finally:
             self.timings[key] = round(time.perf_counter() - t, 3)
+            if self.clock is not None:
+                self.clock.stage = "(between)"
             self.progress.advance(self.task)
 
 
@@ -225,8 +337,52 @@ def _check_output_dir(case: Case) -> Path:
     return folder
 
 
-def write_grids(case: Case, grids: Grids, param, b, nodes=None) -> dict:
-    """Write the morphed surface grid (and volume grid); returns the paths written."""
+def node_normals(nodes: np.ndarray, cells: dict) -> np.ndarray:
+    """Unit normals at the nodes of a surface grid: the area-weighted mean of the normals of the
+    triangles and quads (split into two triangles) around each node, oriented by the cells'
+    winding; (0, 0, 0) at a node in no such cell."""
+    nodes = np.asarray(nodes, dtype=np.float64)
+    tris = [np.asarray(cells["triangle"])] if "triangle" in cells else []
+    if "quad" in cells:
+        q = np.asarray(cells["quad"])
+        tris += [q[:, [0, 1, 2]], q[:, [0, 2, 3]]]
+    out = np.zeros((nodes.shape[0], 3))
+    if nodes.shape[1] != 3 or not tris:
+        return out
+    t = np.concatenate(tris)
+    area = np.cross(nodes[t[:, 1]] - nodes[t[:, 0]], nodes[t[:, 2]] - nodes[t[:, 0]])  # 2 x area, normal
+    for k in range(3):
+        np.add.at(out, t[:, k], area)
+    size = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, size, out=np.zeros_like(out), where=size > 0)
+
+
+def node_fields(grids: Grids, nodes, dfdx=None) -> dict[str, np.ndarray]:
+    """The point fields written with the morphed surface grid.
+
+    ``displacement`` (N, 3): morphed minus reference node; ``displacement_magnitude``
+    (N,); with a sensitivity ``dfdx`` (N, 3) on the same nodes also ``dFdx`` and
+    ``dFdx_normal``, its component along `node_normals` of the morphed grid.
+    """
+    nodes = np.asarray(nodes, dtype=np.float64)
+    d = nodes - grids.nodes
+    fields = {"displacement": d, "displacement_magnitude": np.linalg.norm(d, axis=1)}
+    if dfdx is not None:
+        dfdx = np.asarray(dfdx, dtype=np.float64)
+        if dfdx.shape != nodes.shape:
+            raise ValueError(f"dfdx must have shape {nodes.shape} (the surface grid's nodes), "
+                             f"got {dfdx.shape}")
+        fields["dFdx"] = dfdx
+        fields["dFdx_normal"] = np.einsum("nd,nd->n", dfdx, node_normals(nodes, grids.cells))
+    return fields
+
+
+def write_grids(case: Case, grids: Grids, param, b, nodes=None, dfdx=None) -> dict:
+    """Write the morphed surface grid (and volume grid); returns the paths written.
+
+    The surface grid carries `node_fields` (the displacement, and dF/dx with
+    its normal component where ``dfdx`` is given) as point data.
+    """
     from .. import io
 
     written = {}
@@ -236,7 +392,8 @@ def write_grids(case: Case, grids: Grids, param, b, nodes=None) -> dict:
     moved = np.linalg.norm(nodes - grids.nodes, axis=1)
     target = case.outputs["surface_grid"]
     cells = {t: c for t, c in grids.cells.items() if t in ("triangle", "quad", "line")}
-    io.write_mesh(io.Mesh(nodes, cells), target)
+    fields = node_fields(grids, nodes, dfdx) if nodes.shape[1] == 3 else {}
+    io.write_mesh(io.Mesh(nodes, cells, point_data=fields), target)
     written["surface_grid"] = str(target)
     if grids.volume is not None:
         volume = np.asarray(param.volume_nodes(b))
@@ -246,13 +403,45 @@ def write_grids(case: Case, grids: Grids, param, b, nodes=None) -> dict:
     return written
 
 
-def run_morph(case: Case, *, progress: bool = True, extra=None) -> dict:
+def _unrepaired_fn(reference, design, b, deformable):
+    import jax.numpy as jnp
+
+    import jaxmorph as jm
+
+    d = design.displacements(b)
+    raw = jm.morph_brep(reference, design.morph, d, deformable=deformable)
+    result = design.morph(jnp.zeros((1, 3)), d)
+    return raw, [(h.initial, h.final) for h in result.handles]
+
+
+_UNREPAIRED = None
+
+
+def _unrepaired(param, b):
+    """The morphed model before repair and each step's handles (initial and final positions), in one
+    compiled function: op by op, `jaxmorph.morph_brep` compiled some 30 small functions, and the
+    picture's handles one more."""
+    global _UNREPAIRED
+    if _UNREPAIRED is None:
+        import equinox as eqx
+
+        _UNREPAIRED = eqx.filter_jit(_unrepaired_fn)
+    b = np.asarray(b, dtype=np.float64)
+    param.design.check_finite(b)
+    raw, handles = _UNREPAIRED(param.reference, param.design, b, tuple(param.deformable))
+    return raw, [(np.asarray(h0), np.asarray(h1)) for h0, h1 in handles]
+
+
+def run_morph(case: Case, *, progress: bool = True, extra=None, profile: bool = False) -> dict:
     """``jaxmorph morph``: morphed STEP (checked), updated grids, report.json; returns the report.
 
     ``extra(case, param, grids, results, models)`` is called before the
     report is written (the demo draws its picture there; ``models`` holds
     the reference, the morphed model before repair, the repaired one, the
     surface nodes and the continuity reports) and may add entries to ``results``.
+    ``profile=True`` adds ``results["profile"]``: per stage, JAX's trace, lower
+    and compile time and the rest (`JaxClock.by_stage`), and ``"profile_text"``,
+    the printed table (not written to ``report.json``).
     """
     import jaxmorph as jm
 
@@ -260,7 +449,7 @@ def run_morph(case: Case, *, progress: bool = True, extra=None) -> dict:
 
     _check_output_dir(case)
     b = case.b
-    with Stages("jaxmorph morph", 7 + (extra is not None), progress) as stage:
+    with Stages("jaxmorph morph", 7 + (extra is not None), progress, profile) as stage:
         with stage("grids_read_s", "reading the grids"):
             grids = read_grids(case)
         cached = grids is not None and case.cache is not None and case.cache.is_file()
@@ -276,8 +465,7 @@ def run_morph(case: Case, *, progress: bool = True, extra=None) -> dict:
         with stage("grid_write_s", "writing the updated grids"):
             written = write_grids(case, grids, param, b, nodes) if grids is not None else {}
         with stage("continuity_s", "measuring continuity"):
-            raw = jm.morph_brep(param.reference, param.design.morph, param.design.displacements(b),
-                                deformable=param.deformable)
+            raw, handles = _unrepaired(param, b)
             size = float(case.brep.diagonal())  # every relative gap refers to the reference's size
             reports = {"reference": jm.continuity(case.brep),
                        "morphed_before_repair": jm.continuity(raw, diagonal=size),
@@ -314,9 +502,12 @@ def run_morph(case: Case, *, progress: bool = True, extra=None) -> dict:
             with stage("extra_s", "drawing"):
                 extra(case, param, grids, results, {"reference": case.brep, "morphed_before_repair": raw,
                                                     "repaired": morphed, "nodes": nodes,
-                                                    "continuity": reports})
+                                                    "continuity": reports, "handles": handles})
     results["timings_s"] = stage.timings
     _write_text(case.outputs["report"], json.dumps(results, indent=2))
+    if stage.clock is not None:
+        results["profile"] = stage.clock.by_stage(stage.timings)
+        results["profile_text"] = stage.clock.table(stage.timings)
     return results
 
 
