@@ -390,8 +390,8 @@ def five_patch_wing() -> cq.Solid:
     made a solid by ``BRepBuilderAPI_MakeSolid`` + ``ShapeFix_Solid``: 5 faces,
     9 edges, all shared by two faces (0 free edges), none closed, no seams;
     6 vertices.  The leading edge is the one edge joining two independent
-    lofts: its sewn tolerance is ~2.4e-6 (the two lofts' edge curves differ
-    by that much).  Volume 0.12885 (OCC and tessellation agree).
+    lofts: their edge curves differ by ~4.5e-7, and OCC gives the sewn edge
+    a tolerance of ~2.4e-6.  Volume 0.12885 (OCC and tessellation agree).
     """
     return sew_faces(_patch_faces(), 1e-6, solid=True)
 

@@ -25,6 +25,7 @@ from ._sensitivity import read_sensitivity as read_sensitivity
 from ._sensitivity import read_su2_sensitivity as read_su2_sensitivity
 from ._sensitivity import wall_normals as wall_normals
 from ._sensitivity import write_sensitivity as write_sensitivity
+from ._sew import SewReport as SewReport
 from ._step import LENGTH_UNITS as LENGTH_UNITS
 from ._step import read_iges as read_iges
 from ._step import read_step as read_step

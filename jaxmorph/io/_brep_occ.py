@@ -249,6 +249,31 @@ def _period_range(lo, hi, umin, umax, period, what):
     return (umin, umin + period)
 
 
+def retagged(tags_of, shape, modified):
+    """``tags_of`` for the faces of a modified copy of ``shape``: each looked up by its origin.
+
+    ``modified(face)`` maps a face of ``shape`` to its face in the copy.
+    """
+    faces = _index_map(shape, TopAbs_FACE)
+    keys, origins = TopTools_IndexedMapOfShape(), []
+    for i in range(1, faces.Extent() + 1):
+        keys.Add(modified(faces(i)))
+        origins.append(faces(i))
+
+    def tagged(face):
+        k = keys.FindIndex(face)
+        return tags_of(origins[k - 1]) if k else None
+
+    return tagged
+
+
+def _has_triangulation(shape) -> bool:
+    faces = _index_map(shape, TopAbs_FACE)
+    location = TopLoc_Location()
+    return any(BRep_Tool.Triangulation_s(TopoDS.Face_s(faces(i)), location) is not None
+               for i in range(1, faces.Extent() + 1))
+
+
 def _nurbs_convert(shape, what: str):
     """(converted shape, the converter: ``ModifiedShape`` maps input sub-shapes to converted ones)."""
     try:
@@ -351,6 +376,13 @@ def _brep_from_occ(shape, unit: str, name: str, stacklevel: int, tags_of=None) -
     what = name or "shape"
     if shape is None or shape.IsNull():
         raise ValueError(f"{what}: the shape is empty")
+    if _has_triangulation(shape):
+        # NurbsConvert of a meshed face that is already a B-spline gave a face with no
+        # surface at all (only the mesh; OCC 7.9); a copy without the mesh converts cleanly
+        copier = BRepBuilderAPI_Copy(shape, True, False)
+        if tags_of is not None:
+            tags_of = retagged(tags_of, shape, copier.ModifiedShape)
+        shape = copier.Shape()
     converted, converter = _nurbs_convert(shape, what)
     tag_keys, tags = _converted_tags(shape, converter, tags_of) if tags_of is not None else (None, [])
     converted = _drop_point_faces(converted, what, stacklevel + 1)

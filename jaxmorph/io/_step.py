@@ -50,6 +50,8 @@ no file behind.
 from __future__ import annotations
 
 import contextlib
+import logging
+import math
 import os
 import warnings
 from pathlib import Path
@@ -62,6 +64,7 @@ from OCP.IGESControl import IGESControl_Controller, IGESControl_Reader
 from OCP.Interface import Interface_Static
 from OCP.Message import Message
 from OCP.Quantity import Quantity_Color, Quantity_TOC_sRGB
+from OCP.StepBasic import StepBasic_UncertaintyMeasureWithUnit
 from OCP.STEPCAFControl import STEPCAFControl_Controller, STEPCAFControl_Writer
 from OCP.STEPConstruct import STEPConstruct, STEPConstruct_Styles
 from OCP.STEPControl import STEPControl_AsIs, STEPControl_Controller, STEPControl_Reader, STEPControl_Writer
@@ -88,11 +91,15 @@ from OCP.XCAFApp import XCAFApp_Application
 from OCP.XCAFDoc import XCAFDoc_ColorSurf, XCAFDoc_DocumentTool
 
 from ..brep import BRep
-from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step
+from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step, retagged
 from ._files import atomic_output, same_file
+from ._sew import SewReport, looks_unsewn, sewing_tolerance
+from ._sew import sew as sew_shape
 from ._write_checks import written_problems
 
-__all__ = ["LENGTH_UNITS", "read_iges", "read_step", "write_step"]
+__all__ = ["LENGTH_UNITS", "SewReport", "read_iges", "read_step", "write_step"]
+
+_log = logging.getLogger("jaxmorph.io")
 
 
 class _Unit(NamedTuple):
@@ -166,13 +173,20 @@ def _file_unit(names: list[str], path: Path, fmt: str) -> str:
     return "mm"
 
 
-def read_step(path, unit: str | None = None) -> BRep:
+def read_step(path, unit: str | None = None, *, sew=False, return_report: bool = False):
     """Read a STEP file into a `BRep` of NURBS faces (topology kept).
 
     Args:
         path: the ``.step`` / ``.stp`` file.
         unit: length unit of the result (``"mm"``, ``"m"``, ``"in"``,
             ``"ft"``, ... see ``LENGTH_UNITS``); None keeps the file's own.
+        sew: join faces whose boundary edges coincide into shared edges
+            (OCC's ``BRepBuilderAPI_Sewing``; see "Sewing" below): False
+            (the default for STEP), True (at the file's tolerance),
+            ``"auto"`` (only when the model has several faces and no shared
+            edge) or a positive tolerance in the result's unit.
+        return_report: return ``(brep, report)``, the report a `SewReport`
+            (None when nothing was sewn).
 
     Every face becomes a clamped `NurbsSurface` (planes, quadrics, tori,
     revolved / extruded and offset surfaces are converted by OCC's
@@ -184,13 +198,29 @@ def read_step(path, unit: str | None = None) -> BRep:
     a solid's or shell's colour inherited) where the file has them, else
     ``""`` and None.
 
+    Sewing: STEP files carry their topology (faces of a shell share their
+    edges), so ``read_step`` does not sew unless asked; a STEP file of bare
+    patches (faces in no shell, no shared edges) is the exception, which
+    ``jaxmorph info`` points out.  The tolerance is the file's length
+    uncertainty (``UNCERTAINTY_MEASURE_WITH_UNIT``), else the largest
+    tolerance OCC gave the shape, and at least 1e-7 of the model's diagonal.
+    Sewing never changes the faces' surfaces; it merges edges, may move
+    vertices by up to the tolerance and groups faces into shells (closed
+    shells stay shells; no solid is made).  What it did (edges joined, the
+    largest gap closed, edges and faces left free) is logged on the
+    ``jaxmorph.io`` logger, returned with ``return_report``, and a warning
+    names the faces left free when some faces joined no other.  Face names
+    and colours are kept.
+
     Raises:
         FileNotFoundError: no such file.
         ValueError: not a STEP file, no surfaces in it, or geometry that
-            cannot be converted (the message names the file and the entity).
+            cannot be converted (the message names the file and the entity);
+            a bad ``sew``.
     """
     path = _check_input(path)
     target = None if unit is None else _check_unit(unit)
+    sew = _check_sew(sew)
     reader = STEPControl_Reader()
     with _quiet():
         try:
@@ -202,23 +232,38 @@ def read_step(path, unit: str | None = None) -> BRep:
         names = [TColStd_SequenceOfAsciiString() for _ in range(3)]
         reader.FileUnits(*names)
         lengths = [names[0].Value(i).ToCString() for i in range(1, names[0].Length() + 1)]
-        target = target or _file_unit(lengths, path, "STEP")
+        file_unit = _file_unit(lengths, path, "STEP")
+        target = target or file_unit
         reader.SetSystemLengthUnit(LENGTH_UNITS[target].mm)
         scan = _scan_step(reader.Model())
         shape = _transfer(reader, path, expected_faces=scan.faces)
         tags_of = _face_tags(reader, scan)
+    file_tolerance = None
+    if scan.uncertainty is not None:
+        file_tolerance = scan.uncertainty * LENGTH_UNITS[file_unit].mm / LENGTH_UNITS[target].mm
+    shape, report, tags_of = _maybe_sew(shape, sew, file_tolerance, path, tags_of)
     with _occ_errors(path, "converting the model"):
-        return _brep_from_occ(shape, target, str(path), stacklevel=3, tags_of=tags_of)
+        brep = _brep_from_occ(shape, target, str(path), stacklevel=3, tags_of=tags_of)
+    return (brep, report) if return_report else brep
 
 
-def read_iges(path, unit: str | None = None) -> BRep:
+def read_iges(path, unit: str | None = None, *, sew="auto", return_report: bool = False):
     """Read an IGES file into a `BRep`; as :func:`read_step`.
 
-    IGES files often hold bare (trimmed) surfaces without shells: those
-    become ``BRep.free_faces``.
+    IGES files usually hold bare trimmed surfaces (entity 144) without any
+    topology: each patch has its own boundary curves, so nothing is shared.
+    The default ``sew="auto"`` therefore sews such a model (several faces,
+    no shared edge) at the file's tolerance, the global section's "minimum
+    user-intended resolution" (at least 1e-7 of the model's diagonal); an
+    IGES B-Rep (entity 186, edges already shared) is left as it is.  Pass
+    ``sew=False`` to get the bare patches (as ``BRep.free_faces``), True to
+    sew always, or a tolerance in the result's unit for wider gaps.  The
+    report is logged, returned with ``return_report`` and, when faces were
+    left free, warned about, as in :func:`read_step`.
     """
     path = _check_input(path)
     target = None if unit is None else _check_unit(unit)
+    sew = _check_sew(sew)
     IGESControl_Controller.Init_s()
     reader = IGESControl_Reader()
     with _quiet(), _cascade_unit_mm():
@@ -228,14 +273,50 @@ def read_iges(path, unit: str | None = None) -> BRep:
             raise ValueError(f"{path}: OpenCASCADE could not read the file: {exc}") from exc
         if status != IFSelect_ReturnStatus.IFSelect_RetDone:
             raise ValueError(f"{path}: not a readable IGES file (OpenCASCADE: {status.name})")
-        unit_name = reader.IGESModel().GlobalSection().UnitName()
+        glob = reader.IGESModel().GlobalSection()
+        unit_name = glob.UnitName()
         names = [unit_name.ToCString()] if unit_name is not None else []
-        target = target or _file_unit(names, path, "IGES")
+        file_unit = _file_unit(names, path, "IGES")
+        target = target or file_unit
+        resolution = float(glob.Resolution())
         shape = _transfer(reader, path)
     if target != "mm":
         shape = _scaled(shape, 1.0 / LENGTH_UNITS[target].mm, path)
+    file_tolerance = None
+    if math.isfinite(resolution) and resolution > 0:
+        file_tolerance = resolution * LENGTH_UNITS[file_unit].mm / LENGTH_UNITS[target].mm
+    shape, report, _ = _maybe_sew(shape, sew, file_tolerance, path, None)
     with _occ_errors(path, "converting the model"):
-        return _brep_from_occ(shape, target, str(path), stacklevel=3)
+        brep = _brep_from_occ(shape, target, str(path), stacklevel=3)
+    return (brep, report) if return_report else brep
+
+
+def _check_sew(sew):
+    if isinstance(sew, bool) or (isinstance(sew, str) and sew == "auto"):
+        return sew
+    if isinstance(sew, (int, float)) and math.isfinite(sew) and sew > 0:
+        return float(sew)
+    raise ValueError(f"sew: expected True, False, 'auto' or a positive tolerance, got {sew!r}")
+
+
+def _maybe_sew(shape, how, file_tolerance: float | None, path: Path, tags_of):
+    """(shape, `SewReport` or None, tags_of) after sewing as ``how`` asks (see ``read_step``)."""
+    if how is False or (how == "auto" and not looks_unsewn(shape)):
+        return shape, None, tags_of
+    tolerance, source = sewing_tolerance(shape, file_tolerance, how if isinstance(how, float) else None)
+    try:
+        with _quiet():
+            sewn, report, modified = sew_shape(shape, tolerance, source)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    _log.info("%s: %s", path, report)
+    if report.free_faces and report.faces > 1:
+        warnings.warn(f"{path}: {report.free_faces} of {report.faces} face(s) share no edge after sewing at "
+                      f"{tolerance:.3g}; a larger tolerance may join them (e.g. sew={100 * tolerance:.3g})",
+                      stacklevel=3)
+    if tags_of is not None:
+        tags_of = retagged(tags_of, shape, modified)
+    return sewn, report, tags_of
 
 
 @contextlib.contextmanager
@@ -325,14 +406,21 @@ class _Scan(NamedTuple):
     faces: int  # face entities (StepShape_FaceSurface)
     named: list  # (face entity, its name) for faces with a name
     styled: list  # styled items (StepVisual_StyledItem and subtypes)
+    uncertainty: float | None = None  # the largest length uncertainty, in the file's unit
 
 
 def _scan_step(model) -> _Scan:
     """One pass over a STEP model's entities: faces counted, named faces and styled items kept."""
-    faces, named, styled = 0, [], []
+    faces, named, styled, uncertainty = 0, [], [], None
     for i in range(1, model.NbEntities() + 1):
         e = model.Value(i)
-        if isinstance(e, StepShape_FaceSurface):
+        if isinstance(e, StepBasic_UncertaintyMeasureWithUnit):
+            with contextlib.suppress(Exception):  # a non-length uncertainty (angles): skipped
+                name = e.Name().ToCString().lower() if e.Name() is not None else ""
+                value = float(e.ValueComponent())
+                if "angle" not in name and "plane" not in name and value > 0:
+                    uncertainty = max(uncertainty or 0.0, value)
+        elif isinstance(e, StepShape_FaceSurface):
             faces += 1
             name = e.Name()
             if name is not None and name.Length():
@@ -340,7 +428,7 @@ def _scan_step(model) -> _Scan:
                     named.append((e, name.ToCString()))
         elif isinstance(e, StepVisual_StyledItem):
             styled.append(e)
-    return _Scan(faces, named, styled)
+    return _Scan(faces, named, styled, uncertainty)
 
 
 def _face_tags(reader, scan: _Scan):
