@@ -329,6 +329,30 @@ def test_demo_pieces_on_the_small_case(small, demo_run):
     assert not list(out.glob("*.tmp")) and not list(out.glob(".*"))
 
 
+def test_profile_splits_trace_and_compile_by_stage():
+    """`Stages(profile=True)` (jaxmorph demo --profile): JAX's trace and compile land in their stage."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxmorph.cli._run import Stages
+
+    fn = jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0)
+    with Stages("test", 2, enabled=False, profile=True) as stage:
+        with stage("first_s", "first call"):
+            fn(jnp.arange(7.0)).block_until_ready()
+        with stage("again_s", "second call, same shape"):
+            fn(jnp.arange(7.0)).block_until_ready()
+    rows = stage.clock.by_stage(stage.timings)
+    assert rows["first_s"]["trace_n"] >= 1 and rows["first_s"]["compile_n"] >= 1
+    assert rows["again_s"]["trace_n"] == rows["again_s"]["compile_n"] == 0
+    assert rows["first_s"]["run_s"] >= 0
+    text = stage.clock.table(stage.timings)
+    assert "first_s" in text and "costliest compiles" in text
+    before = len(stage.clock.records)
+    fn(jnp.arange(8.0)).block_until_ready()  # after the block: the listeners are gone
+    assert len(stage.clock.records) == before
+
+
 def test_node_fields_with_a_sensitivity():
     """dF/dx and its normal component beside the displacement (NumPy only, nothing compiled)."""
     from jaxmorph.cli._run import Grids, node_fields, node_normals
