@@ -38,6 +38,14 @@ def test_valid_with_stated_counts(shapes, name):
     assert kind == {"solid": "TopAbs_SOLID", "shell": "TopAbs_SHELL", "faces": "TopAbs_COMPOUND"}[model.kind]
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_tolerances_small(shapes, name):
+    """OCC's edge tolerances stay small: 'valid' must not hide a curve lying off its faces."""
+    from OCP.BRep import BRep_Tool
+
+    assert max(BRep_Tool.Tolerance_s(e.wrapped) for e in shapes[name].Edges()) <= 2e-4, name
+
+
 @pytest.mark.parametrize("name", [n for n in NAMES if CORPUS[n].volume is not None])
 def test_volume_as_stated(shapes, name):
     assert occ_volume(shapes[name]) == pytest.approx(CORPUS[name].volume, rel=1e-4)

@@ -13,7 +13,7 @@ name builder                      faces edges what it exercises
 a    closed_junction_wing_body    3     6     wing-body junction is ONE closed edge
 b    sharp_te_wing_body           3     6     same, sharp TE: skin's C0 seam on the junction
 c    split_junction_wing_body     4     9     junction split by a blunt-TE strip (control)
-d    filleted_wing_body           7     16    fillet faces between wing and fuselage
+d    filleted_wing_body           8     19    fillet faces between wing and fuselage
 e    strut_braced_wing            9     18    strut between wing and pod: 2 junctions, 1 on a seam
 f    five_patch_wing              5     9     five separately built patches sewn to a solid
 g    blade_hub_shroud             6     18    blade junctions cross the hub's and shroud's seams
@@ -278,13 +278,16 @@ def split_junction_wing_body() -> cq.Solid:
     return _one_solid(body.fuse(wing).clean(), "split_junction_wing_body")
 
 
-def filleted_wing_body(radius: float = 0.05) -> cq.Solid:
-    """(d) Model (c) with its wing-body junction edges filleted (radius 0.05).
+def filleted_wing_body(radius: float = 0.03) -> cq.Solid:
+    """(d) Model (c) with its wing-body junction edges filleted (radius 0.03).
 
-    7 faces: body, wing skin, TE strip, tip cap and 3 fillet faces (along the
-    skin, along the strip, and a corner patch at the trailing edge); 16
-    edges (2 degenerated), one seam (the body's).  The fillet faces are the deformable ones of the
-    issue, the body fixed.
+    8 faces: body, wing skin, TE strip, tip cap and 4 fillet faces (one along
+    the skin, three small patches where the fillet turns round the blunt
+    trailing edge); 19 edges (2 degenerated), one seam (the body's).  The
+    fillet faces are the deformable ones of the issue, the body fixed.
+    Largest edge tolerance 1e-4.  With radius 0.05 OCC also returned a
+    "valid" solid (7 faces) whose fillet edge curve lay 0.036 off its face,
+    hidden by an edge tolerance of 0.038: not used.
     """
     base = split_junction_wing_body()
     body = next(f for f in base.Faces() if f.geomType() == "REVOLUTION")
@@ -523,7 +526,7 @@ CORPUS: dict[str, CorpusModel] = {m.name: m for m in (
     CorpusModel("c", split_junction_wing_body, _not(_longer_in_x_than(3.0)), _longer_in_x_than(3.0),
                 "solid", 4, 9, 0, 0, 1, 1.2242, "junction split by a blunt-TE strip (control)"),
     CorpusModel("d", filleted_wing_body, _not(_longer_in_x_than(3.0)), _longer_in_x_than(3.0),
-                "solid", 7, 16, 0, 0, 1, 1.2251, "filleted junction"),
+                "solid", 8, 19, 0, 0, 1, 1.2172, "filleted junction"),
     CorpusModel("e", strut_braced_wing, _not(_below(0.25)), _below(0.25),
                 "solid", 9, 18, 0, 2, 2, 0.37125, "strut between wing and pod: two junctions, one on a seam"),
     CorpusModel("f", five_patch_wing, _all, None, "solid", 5, 9, 0, 0, 0, 0.12885,
