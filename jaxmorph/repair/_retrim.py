@@ -63,11 +63,25 @@ face's surface along the new p-curve, ending at the new vertex and at the
 vertex at its other end.  For a single-span edge curve on a polynomial
 face this is exact; otherwise it is a least-squares approximation.
 
+Closed junctions
+----------------
+A junction may be ONE closed edge, starting and ending at one vertex: what
+a boolean union of a wing lofted through closed (periodic, or sharp
+trailing-edge) sections with a fuselage gives.  Its neighbouring edge is
+then the seam of the deformable face (the skin), used twice by that face:
+each end of the junction takes the seam coedge its reference p-curve ends
+on (``u = u_0`` at the start, ``u = u_0 + P`` at the end for a skin closed
+in ``u``), the two ends solve the same intersection problem and meet at the
+one vertex, which slides along the seam.  The fixed face's p-curve is a
+closed loop; its ends are the vertex's parameters.
+
 Fixed faces keep their surfaces (the same arrays, bit for bit); only their
 p-curves along the junction change.  Supported: every junction vertex is
 met by exactly one non-junction edge, between deformable faces, with
-straight p-curves; other configurations raise ``NotImplementedError`` at
-construction, naming the vertex.
+straight p-curves (a seam of the deformable face included); other
+configurations (e.g. a junction that crosses the fixed face's seam, where
+the fixed face's seam edges meet the junction vertex) raise
+``NotImplementedError`` at construction, naming the vertex.
 
 Failures at call time (``eqx.error_if``, each naming the edge or vertex):
 the morphed face no longer reaches the fixed one (Newton did not converge,
@@ -496,11 +510,6 @@ class Retrim(eqx.Module):
                     f"Retrim: edge {i} between fixed and deformable faces is used by faces {e.faces}; "
                     "only edges with one coedge on each side are supported"
                 )
-            if e.vertices[0] == e.vertices[1]:
-                raise NotImplementedError(
-                    f"Retrim: junction edge {i} is closed (starts and ends at vertex {e.vertices[0]}); "
-                    "split it into two edges"
-                )
             junction_edges.append((i, on_free[0], on_fixed[0]))
         if not junction_edges:
             raise ValueError("fixed: no edge joins a fixed face to a deformable face")
@@ -540,24 +549,45 @@ class Retrim(eqx.Module):
                     )
                 lines[n, j] = line
 
-        def end_line(e, face, v):
-            n = neighbour_of[v]
+        def end_line(e, ref_a, v, end):
+            """The neighbour's coedge on face a that the junction's end ``end`` lies on, and its line.
+
+            A seam of face a (a closed junction's neighbour, e.g. the skin's seam at a
+            wing's trailing edge) has two coedges on face a: the end picks the one its
+            reference p-curve ends on.
+            """
+            n, face = neighbour_of[v], ref_a.face
             refs = reference.edges[n].coedges
             on_face = [j for j, r in enumerate(refs) if r.face == face]
-            if len(on_face) != 1:
+            if not on_face:
                 raise NotImplementedError(
-                    f"Retrim: junction edge {e}: the edge {n} at vertex {v} is used {len(on_face)} "
-                    f"times by face {face}; exactly once is supported"
+                    f"Retrim: junction edge {e}: the edge {n} at vertex {v} is not used by face {face}; "
+                    "not supported"
                 )
-            origin, direction = lines[n, on_face[0]]
+            lo, hi = reference.edges[e].range
+            uv = _curve_values(reference.coedge(ref_a).pcurve, np.array([(lo, hi)[end]]))[0]
+
+            def distance(j):
+                origin, direction = lines[n, j]
+                normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
+                return abs(float(normal @ (uv - origin)))
+
+            j = min(on_face, key=distance)
+            (u0, u1), (v0, v1) = reference.faces[face].surface.domain
+            if len(on_face) > 1 and distance(j) > 1e-6 * float(np.hypot(u1 - u0, v1 - v0)):
+                raise NotImplementedError(
+                    f"Retrim: junction edge {e}: its end at vertex {v} lies on neither p-curve of the "
+                    f"seam edge {n} on face {face}; not supported"
+                )
+            origin, direction = lines[n, j]
             normal = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
-            return on_face[0], (normal, float(normal @ origin))
+            return j, (normal, float(normal @ origin))
 
         junctions, points = [], []
         vertex_ends: dict[int, list[_VertexEnd]] = {}
         for k, (e, ref_a, ref_b) in enumerate(junction_edges):
             edge = reference.edges[e]
-            ends = [end_line(e, ref_a.face, v) for v in edge.vertices]
+            ends = [end_line(e, ref_a, v, end) for end, v in enumerate(edge.vertices)]
             for end, (v, (j, _)) in enumerate(zip(edge.vertices, ends)):
                 vertex_ends.setdefault(v, []).append(_VertexEnd(k, end, n_slot[neighbour_of[v]], j))
             setup = _EdgeSetup(reference, e, ref_a, ref_b, (ends[0][1], ends[1][1]), newton_steps)
