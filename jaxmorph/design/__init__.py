@@ -8,10 +8,17 @@ from ._constraints import area as area
 from ._constraints import min_distance as min_distance
 from ._constraints import point_offset as point_offset
 from ._constraints import thickness as thickness
-from ._constraints import volume as volume
 from ._constraints import volume_breakpoints as volume_breakpoints
 from ._constraints_3d import Toothpicks as Toothpicks
 from ._constraints_3d import thickness_3d as thickness_3d
+from ._constraints_curvature import Curvature as Curvature
+from ._constraints_curvature import curvature as curvature
+from ._constraints_sections import LeadingEdge as LeadingEdge
+from ._constraints_sections import LeRadius as LeRadius
+from ._constraints_sections import LeTe as LeTe
+from ._constraints_sections import le_radius as le_radius
+from ._constraints_sections import le_te as le_te
+from ._constraints_slab import volume as volume
 from ._effectiveness import parametric_effectiveness as parametric_effectiveness
 from ._output_set import Linearization as Linearization
 from ._output_set import OutputSet as OutputSet
@@ -24,17 +31,24 @@ from ._space import Dof as Dof
 __all__ = [
     "FD_STEP",
     "OUTPUTS",
+    "Curvature",
     "Cylinder",
     "Cylindrical",
     "DesignSpace",
     "Dof",
     "GradientCheck",
+    "LeRadius",
+    "LeTe",
+    "LeadingEdge",
     "Linearization",
     "OutputSet",
     "Parameterization",
     "Toothpicks",
     "check_gradient",
     "area",
+    "curvature",
+    "le_radius",
+    "le_te",
     "min_distance",
     "parametric_effectiveness",
     "point_offset",
