@@ -28,7 +28,8 @@ from OCP.Bnd import Bnd_Box
 from OCP.BRep import BRep_Tool
 from OCP.BRepAdaptor import BRepAdaptor_Curve
 from OCP.BRepBndLib import BRepBndLib
-from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex, BRepBuilderAPI_Sewing
+from OCP.BRepExtrema import BRepExtrema_DistShapeShape
 from OCP.BRepGProp import BRepGProp
 from OCP.GeomAPI import GeomAPI_ProjectPointOnCurve
 from OCP.GProp import GProp_GProps
@@ -159,8 +160,9 @@ def _samples(edge, n: int = 9) -> list:
 def _distance_to_edge(points, edge) -> float:
     """Largest distance from ``points`` to the edge (its curve within its range, ends included)."""
     curve, first, last = BRep_Tool.Curve_s(edge, 0.0, 0.0), *BRep_Tool.Range_s(edge)
-    if curve is None:
-        return 0.0
+    if curve is None:  # an edge with p-curves only: OCC's shape distance
+        return max(BRepExtrema_DistShapeShape(BRepBuilderAPI_MakeVertex(p).Vertex(), edge).Value()
+                   for p in points)
     loc = edge.Location()
     ends = [p.Transformed(loc.Transformation()) if not loc.IsIdentity() else p
             for p in (curve.Value(first), curve.Value(last))]
