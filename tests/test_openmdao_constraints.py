@@ -1,4 +1,4 @@
-"""Wing-grade constraints (`jaxmorph.design.thickness_3d`) and their use as component outputs.
+"""Wing-grade constraints (`jaxmorph.design.thickness_3d` and the others) as component outputs.
 
 The model: the bundled demo wing (STEP), morphed without repair (the
 constraint only needs the skin; a morph-only pipeline compiles quickly), a
@@ -8,7 +8,9 @@ span stations.
 References: OCC's curve-surface intersection (``GeomAPI_IntCS`` of the line
 with the skin, reference and morphed), central differences of the
 constraint in b, J^T w against ``jax.vjp``, and OpenMDAO's ``check_partials``
-of a `GeometryComponent` whose only outputs are constraints.
+of a `GeometryComponent` whose only outputs are constraints (thickness,
+volume between stations, le_te, le_radius, curvature; their own references
+are in test_constraints_wing.py).
 """
 
 from __future__ import annotations
@@ -22,7 +24,16 @@ from OCP.GeomAPI import GeomAPI_IntCS
 from OCP.gp import gp_Dir, gp_Pnt
 
 import jaxmorph as jm
-from jaxmorph.design import Parameterization, Toothpicks, thickness_3d
+from jaxmorph.design import (
+    Parameterization,
+    Toothpicks,
+    curvature,
+    le_radius,
+    le_te,
+    thickness_3d,
+    volume,
+    volume_breakpoints,
+)
 from jaxmorph.io import surface_to_occ
 
 CHORD = 1.0  # the demo wing's root chord
@@ -122,22 +133,35 @@ def test_constraints_as_component_outputs(wing, derivatives, tmp_path, monkeypat
 
     brep, skin, lattice, design = wing
     param = Parameterization(brep, design)  # no surface grid: the outputs are the constraints
-    tp = thickness_3d(param.reference, lattice, faces=[skin], relative=True)
+    ref = param.reference
+    stations = [0.3, 1.2, 2.1]
+    breaks = volume_breakpoints(ref)
+    constraints = {
+        "thickness": thickness_3d(ref, lattice, faces=[skin], relative=True),
+        "volume": lambda m: volume(m, stations=stations, breaks=breaks),
+        "le_te": le_te(ref, stations, trailing_edges=[1, 3], faces=[skin], free="x"),
+        "le_radius": le_radius(ref, stations, faces=[skin], relative=True),
+        "curvature": curvature(ref, [skin], relative=True),
+    }
+    if derivatives == "dense":  # fewer compiles: the matrix-free run checks both modes of every one
+        constraints = {k: constraints[k] for k in ("thickness", "volume")}
     monkeypatch.setenv("OPENMDAO_WORKDIR", str(tmp_path))  # its output folders: not the current one
     prob = om.Problem(reports=False)
-    comp = GeometryComponent(param, constraints={"thickness": tp}, derivatives=derivatives)
+    comp = GeometryComponent(param, constraints=constraints, derivatives=derivatives)
     prob.model.add_subsystem("geo", comp)
     prob.setup(mode="rev")
     prob.set_val("geo.b", [0.5, -0.3, 0.2])
     prob.run_model()
-    assert comp.output_names == ("thickness",)
+    assert comp.output_names == tuple(constraints)
     data = prob.check_partials(out_stream=None, method="fd", form="central", step=STEP)["geo"]
-    info = data["thickness", "b"]
-    fd = np.asarray(info["J_fd"])
-    fd = fd[0] if fd.ndim == 3 else fd
-    for kind in ("J_fwd", "J_rev"):
-        if info.get(kind) is not None:
-            err = np.abs(np.asarray(info[kind]) - fd).max() / np.abs(fd).max()
-            with capsys.disabled():
-                print(f"\nthickness_3d, {derivatives} {kind}: check_partials {err:.2e}")
-            assert err <= 1e-6
+    for name in constraints:
+        info = data[name, "b"]
+        fd = np.asarray(info["J_fd"])
+        fd = fd[0] if fd.ndim == 3 else fd
+        assert np.abs(fd).max() > 1e-5
+        for kind in ("J_fwd", "J_rev"):
+            if info.get(kind) is not None:
+                err = np.abs(np.asarray(info[kind]) - fd).max() / np.abs(fd).max()
+                with capsys.disabled():
+                    print(f"\n{name}, {derivatives} {kind}: check_partials {err:.2e}")
+                assert err <= 1e-6
