@@ -403,33 +403,38 @@ def write_grids(case: Case, grids: Grids, param, b, nodes=None, dfdx=None) -> di
     return written
 
 
-def _unrepaired_fn(reference, design, b, deformable):
-    import jax.numpy as jnp
+class _Recorded:
+    """A `MultiStepMorph` stand-in that keeps the result of its one call (the handles' positions)."""
 
-    import jaxmorph as jm
+    def __init__(self, morph):
+        self.morph = morph
+        self.dimension = morph.dimension
+        self.result = None
 
-    d = design.displacements(b)
-    raw = jm.morph_brep(reference, design.morph, d, deformable=deformable)
-    result = design.morph(jnp.zeros((1, 3)), d)
-    return raw, [(h.initial, h.final) for h in result.handles]
-
-
-_UNREPAIRED = None
+    def __call__(self, points, displacements):
+        self.result = self.morph(points, displacements)
+        return self.result
 
 
 def _unrepaired(param, b):
-    """The morphed model before repair and each step's handles (initial and final positions), in one
-    compiled function: op by op, `jaxmorph.morph_brep` compiled some 30 small functions, and the
-    picture's handles one more."""
-    global _UNREPAIRED
-    if _UNREPAIRED is None:
-        import equinox as eqx
+    """The morphed model before repair, and each step's handles (initial and final positions).
 
-        _UNREPAIRED = eqx.filter_jit(_unrepaired_fn)
-    b = np.asarray(b, dtype=np.float64)
-    param.design.check_finite(b)
-    raw, handles = _UNREPAIRED(param.reference, param.design, b, tuple(param.deformable))
-    return raw, [(np.asarray(h0), np.asarray(h1)) for h0, h1 in handles]
+    One `jaxmorph.morph_brep` call; its morph is recorded, so the picture's
+    handles come from the same compiled composition (a separate morph of one
+    point compiled the composition a second time, and it holds host callbacks,
+    so it is never cached).  Compiled as one function, the whole morph took
+    longer to compile than its pieces do op by op, and could not be cached
+    either; op by op, the small pieces are cached.
+    """
+    import jaxmorph as jm
+
+    recorded = _Recorded(param.design.morph)
+    raw = jm.morph_brep(param.reference, recorded, param.design.displacements(b),
+                        deformable=param.deformable)
+    if recorded.result is None:  # no deformable block: the handles alone
+        recorded(np.zeros((1, 3)), param.design.displacements(b))
+    handles = [(np.asarray(h.initial), np.asarray(h.final)) for h in recorded.result.handles]
+    return raw, handles
 
 
 def run_morph(case: Case, *, progress: bool = True, extra=None, profile: bool = False) -> dict:
