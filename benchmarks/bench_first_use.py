@@ -8,7 +8,9 @@ to one temporary folder that starts empty:
    and written to the cache);
 2. second run: the cache the first run filled (what every later run sees).
 
-It prints both wall times, then checks that the two runs made the same
+It prints both wall times and CPU times (user + system of the demo process,
+all threads; on a shared machine the wall time grows with the others' load,
+the CPU time much less), then checks that the two runs made the same
 outputs: ``report.json`` equal apart from its timings and the run folder
 in its paths, ``morphed.step`` equal apart from its time-stamp line
 (``FILE_NAME``), ``surface.vtu`` byte for byte.  Each run also records,
@@ -28,6 +30,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -87,14 +90,18 @@ def run_demo(folder: Path, cache: Path) -> tuple[float, dict]:
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     stats_file = folder.parent / f"{folder.name}-stats.json"
     start = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([sys.executable, "-c", BOOT, str(stats_file)], cwd=folder, env=env,
                           capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         sys.stderr.write(proc.stdout + proc.stderr)
         raise SystemExit(f"jaxmorph demo failed in {folder} (exit {proc.returncode})")
     stats = json.loads(stats_file.read_text())
     stats["stdout"] = proc.stdout
+    stats["cpu_s"] = cpu
     stats["warnings"] = [line for line in proc.stderr.splitlines() if "Warning" in line]
     return wall, stats
 
@@ -122,7 +129,9 @@ def summary(name: str, wall: float, s: dict) -> list[str]:
         return f"{t:6.1f} s ({n})"
 
     stages = s.get("timings", {})
-    lines = [f"{name}: wall {wall:.1f} s (in process {s['total_s']:.1f} s; import {s['import_s']:.1f} s)",
+    lines = [f"{name}: wall {wall:.1f} s (in process {s['total_s']:.1f} s; import {s['import_s']:.1f} s); "
+             f"CPU time {s['cpu_s']:.1f} s (user + system, all threads: less sensitive to other "
+             "processes' load than the wall time)",
              f"  tracing {total(TRACE)}   lowering {total(LOWER)}   XLA compile or load {total(COMPILE)}",
              f"  cache hits {e.get(HITS, 0)}, entries written {e.get(MISSES, 0)}, "
              f"load time {d.get(RETRIEVE, (0, 0.0))[1]:.2f} s"]
