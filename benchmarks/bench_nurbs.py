@@ -11,7 +11,11 @@ clamped knots:
 * the first-call time (trace + compile + one run) of each jitted function.
 
 It prints points/s, the ratio to the OCC loop, and each target from the issue
-with PASS/MISS.  Timings are the minimum over ``--repeats`` runs.
+with PASS/MISS.  Timings are the minimum over ``--repeats`` runs, as wall time
+and as the process's CPU time (user + system, all threads): on a shared
+machine the wall time grows with the others' load, and the CPU rate is what
+a quiet 2-core machine would reach if both cores were kept busy, i.e.
+``2 x`` the CPU rate bounds the quiet wall rate from above.
 
     python benchmarks/bench_nurbs.py [--points 1000000] [--repeats 7] [--json out.json]
 """
@@ -22,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import tempfile
 import time
 
@@ -42,17 +47,23 @@ def make_surface(rng) -> jm.NurbsSurface:
     return jm.NurbsSurface(points, knots, knots, p, p, weights)
 
 
-def timed(fn, *args, repeats: int) -> tuple[float, float]:
-    """(first-call seconds, best steady-state seconds)."""
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(fn, *args, repeats: int) -> tuple[float, float, float]:
+    """(first-call seconds, best steady-state wall seconds, best steady-state CPU seconds)."""
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0
-    best = np.inf
+    best = best_cpu = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_s()
         jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
-    return first, best
+        best_cpu = min(best_cpu, cpu_s() - c0)
+    return first, best, best_cpu
 
 
 def main(argv=None) -> dict:
@@ -70,8 +81,8 @@ def main(argv=None) -> dict:
 
     evaluate = jax.jit(lambda s, a, b: s.evaluate(a, b))
     first_derivs = jax.jit(lambda s, a, b: s.derivatives(a, b, 1))
-    first_eval, t_eval = timed(evaluate, surface, u, v, repeats=args.repeats)
-    first_d1, t_d1 = timed(first_derivs, surface, u, v, repeats=args.repeats)
+    first_eval, t_eval, cpu_eval = timed(evaluate, surface, u, v, repeats=args.repeats)
+    first_d1, t_d1, cpu_d1 = timed(first_derivs, surface, u, v, repeats=args.repeats)
 
     geom = surface_to_occ(surface)
     from OCP.gp import gp_Pnt
@@ -80,12 +91,12 @@ def main(argv=None) -> dict:
     vo = np.asarray(v[: args.occ_points]).tolist()
     pnt = gp_Pnt()
     d0 = geom.D0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_s()
     occ = []
     for a, b in zip(uo, vo):
         d0(a, b, pnt)
         occ.append(pnt.Coord())
-    t_occ = time.perf_counter() - t0
+    t_occ, cpu_occ = time.perf_counter() - t0, cpu_s() - c0
     ours = np.asarray(surface.evaluate(np.asarray(uo), np.asarray(vo)))
     max_dev = float(np.abs(ours - np.array(occ)).max())
 
@@ -96,6 +107,9 @@ def main(argv=None) -> dict:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}",
         "points": args.points,
         "values_points_per_s": rate_eval,
+        "values_points_per_cpu_s": args.points / cpu_eval,
+        "first_derivatives_points_per_cpu_s": args.points / cpu_d1,
+        "occ_d0_loop_points_per_cpu_s": args.occ_points / cpu_occ,
         "first_derivatives_points_per_s": rate_d1,
         "occ_d0_loop_points_per_s": rate_occ,
         "values_vs_occ_ratio": rate_eval / rate_occ,
@@ -106,15 +120,19 @@ def main(argv=None) -> dict:
     }
     targets = [
         ("values >= 20 M points/s", rate_eval >= 20e6),
+        ("values >= 50 M points/s (issue 24)", rate_eval >= 50e6),
         ("first derivatives >= 5 M points/s", rate_d1 >= 5e6),
         ("values >= 20x the OCC D0 loop", rate_eval / rate_occ >= 20),
         ("first call <= 3 s (values)", first_eval <= 3.0),
         ("first call <= 3 s (first derivatives)", first_d1 <= 3.0),
     ]
     print(f"bicubic rational 20x20 surface, {args.points:,} points, {results['machine']}")
-    print(f"  values            {rate_eval / 1e6:8.2f} M points/s   (first call {first_eval:.2f} s)")
-    print(f"  first derivatives {rate_d1 / 1e6:8.2f} M points/s   (first call {first_d1:.2f} s)")
-    print(f"  OCC D0 loop       {rate_occ / 1e6:8.2f} M points/s   ({args.occ_points:,} points)")
+    print(f"  values            {rate_eval / 1e6:8.2f} M points/s   (first call {first_eval:.2f} s; "
+          f"{args.points / cpu_eval / 1e6:.2f} M points per CPU second)")
+    print(f"  first derivatives {rate_d1 / 1e6:8.2f} M points/s   (first call {first_d1:.2f} s; "
+          f"{args.points / cpu_d1 / 1e6:.2f} M points per CPU second)")
+    print(f"  OCC D0 loop       {rate_occ / 1e6:8.2f} M points/s   ({args.occ_points:,} points; "
+          f"{args.occ_points / cpu_occ / 1e6:.2f} M points per CPU second)")
     print(f"  ratio values / OCC loop            {rate_eval / rate_occ:8.1f}x")
     print(f"  ratio first derivatives / OCC loop {rate_d1 / rate_occ:8.1f}x")
     print(f"  max |jaxmorph - OCC| on the OCC points: {max_dev:.2e}")
