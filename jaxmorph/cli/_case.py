@@ -72,7 +72,7 @@ __all__ = ["Case", "CaseError", "ConstraintSpec", "constraint_functions", "load_
 
 _REQUIRED = object()
 _REPAIRS = ("g0", "g1", "none")
-_G0_GAMMAS = ("mean", "weighted")
+_G0_GAMMAS = ("auto", "mean", "weighted")
 _AXES = ("x", "y", "z")
 _CYLINDRICAL = ("radial", "azimuthal", "axial")
 _SECTIONS = {
@@ -217,7 +217,7 @@ class Case:
     fixed: tuple[int, ...] = ()
     deformable: tuple[int, ...] = ()
     repair: str = "g0"
-    g0_gamma: str = "mean"
+    g0_gamma: str = "auto"
     g0_lead: tuple[int, ...] = ()
     steps: list = field(default_factory=list)
     dofs: list = field(default_factory=list)
@@ -379,7 +379,7 @@ def load_case(path, *, out_dir=None) -> Case:
     case.repair = case.get(model, "model", "repair", "str", "g0").lower()
     if case.repair not in _REPAIRS:
         raise case.error("model.repair", f"must be one of {list(_REPAIRS)}, got {model['repair']!r}")
-    case.g0_gamma = case.get(model, "model", "g0_gamma", "str", "mean").lower()
+    case.g0_gamma = case.get(model, "model", "g0_gamma", "str", "auto").lower()
     if case.g0_gamma not in _G0_GAMMAS:
         raise case.error("model.g0_gamma", f"must be one of {list(_G0_GAMMAS)}, got {model['g0_gamma']!r}")
     case.g0_lead = tuple(_faces(case, model, "g0_lead", n_faces, []))

@@ -144,7 +144,7 @@ def _build(case: Case, grids: Grids | None, cache: bool):
         if grids.volume is not None:
             kwargs["volume"] = jm.VolumeDeformer(grids.volume.points, grids.wall)
     if case.repair != "none":
-        g0 = {"gamma": case.g0_gamma} if case.g0_gamma != "mean" else {}
+        g0 = {"gamma": case.g0_gamma}
         if case.g0_lead:
             g0["lead"] = list(case.g0_lead)
         if g0:
