@@ -140,3 +140,20 @@ def test_written_step_keeps_the_topology(closed, tmp_path):
     back = read_step(path)
     assert back.counts == closed.brep.counts
     assert check.max_edge_tolerance <= 1e-6 * closed.diag * 1000  # in mm
+
+
+def test_sharp_trailing_edge_closed_junction():
+    """Corpus (b): the closed junction's vertex sits on the skin's C0 seam (a sharp trailing edge)."""
+    model = CORPUS["b"]
+    brep = brep_from_occ(model.build().wrapped, unit="m")
+    retrim = jm.Retrim(brep, model.fixed)
+    (j,) = retrim.junctions
+    edge = retrim.reference.edges[j.edge]
+    assert edge.vertices[0] == edge.vertices[1] and j.fit_error <= 1e-9
+    # the re-trimmed reference junction on both faces, evaluated by OCC between the samples
+    t = np.linspace(*edge.range, 301)
+    x = occ_curve_d0(curve_to_occ(edge.curve), t)
+    for ref in edge.coedges:
+        uv = occ_curve_d0(curve_to_occ(retrim.reference.coedge(ref).pcurve), t)
+        on = occ_surface_d0(surface_to_occ(retrim.reference.faces[ref.face].surface), uv[:, 0], uv[:, 1])
+        assert np.linalg.norm(on - x, axis=1).max() <= 1e-8 * float(brep.diagonal()), ref
