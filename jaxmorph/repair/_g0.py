@@ -45,6 +45,7 @@ Notes:
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import replace
 
@@ -55,8 +56,8 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ..brep import BRep
-from ..nurbs import NurbsSurface
+from ..brep import BRep, continuity
+from ..nurbs import NurbsCurve, NurbsSurface
 from ..rbf import kernel_function
 from ._lead import Lead, refine_for_lead
 from ._setup import (
@@ -73,7 +74,7 @@ from ._setup import (
     touching,
 )
 
-__all__ = ["G0Corrections", "G0Repair", "RepairError"]
+__all__ = ["G0Corrections", "G0Report", "G0Repair", "RepairError"]
 
 ON_ERROR = ("raise", "warn")
 
@@ -371,12 +372,21 @@ class G0Repair(eqx.Module):
             to about 1e-9; without ``lead`` the faces stall near 1e-5.
         lead_edge_spans, lead_face_spans: that refinement.
         rcond: relative singular-value cutoff of the pseudo-inverse; None:
-            1e-6 with ``gamma="weighted"`` (the extra, weakly weighted
-            points make near-singular directions: with 1e-10 the wing-body's
-            refined tip cap took corrections of 0.6 chord), 1e-10 with
-            ``"mean"``.
+            1e-6 in both modes.  Directions below it are left alone rather
+            than corrected by 1/sigma: on the fused wing-body, whose skin
+            has pairs of knots 3e-6 of the span apart (cadquery's loft
+            merging the sections' knot vectors), 1e-10 kept singular values
+            of 2.5e-10 and corrected the skin by 1,350 times the morph.
         gamma: which control points the least-squares solve corrects.
-            ``"mean"`` (default, the paper's Gamma): the points whose
+            ``"auto"`` (default): build ``"mean"`` and try it on a seeded
+            trial morph (a global field plus a local handle on every
+            repaired edge, moving ``gap_scale`` of the diagonal); keep it if
+            it closes the trial's gaps to ``tolerance`` within
+            ``max_correction``, otherwise build ``"weighted"`` too and keep
+            the better (`report` says which, why, and the trial figures).
+            On the five-patch sewn wing and the fused wing-body the trial
+            picks ``"weighted"``; set-up then costs both builds.
+            ``"mean"`` (the paper's Gamma): the points whose
             normalized basis value (basis value over the mean non-zero
             value at that test point) is at least 1 at some test point,
             unweighted.  ``"weighted"``: every control point whose basis
@@ -405,8 +415,10 @@ class G0Repair(eqx.Module):
 
     Attributes:
         reference: the (refined) reference model; morph this one.
-        report: one `FaceRefinement` per refinable deformable face that has
-            shared edges (faces with a junction edge are not refined).
+        report: a `G0Report`: one `FaceRefinement` per refinable deformable
+            face that has shared edges (faces with a junction edge are not
+            refined), and ``gamma`` / ``reason`` / ``trials``: the Gamma mode
+            used and why.
         gamma, rcond: the Gamma mode and pseudo-inverse cutoff used.
         lead: the lead step (`Lead`), or None.
         faces: the faces repaired.
@@ -467,7 +479,7 @@ class G0Repair(eqx.Module):
     edges: tuple[int, ...] = eqx.field(static=True)
     junction_edges: tuple[int, ...] = eqx.field(static=True)
     left_to_retrim: tuple[tuple[int, int], ...] = eqx.field(static=True)
-    report: tuple[FaceRefinement, ...] = eqx.field(static=True)
+    report: G0Report = eqx.field(static=True)
     ranks: tuple[int, ...] = eqx.field(static=True)
     n_test_points: tuple[int, ...] = eqx.field(static=True)
     tolerance: float = eqx.field(static=True)
@@ -483,15 +495,28 @@ class G0Repair(eqx.Module):
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
-                 newton_steps: int = 3, rcond: float | None = None, gamma: str = "mean",
+                 newton_steps: int = 3, rcond: float | None = None, gamma: str = "auto",
                  lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16,
                  max_correction: float = 10.0, on_error: str = "raise"):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
             raise ValueError(f"tolerance and gap_scale must be positive, got {tolerance}, {gap_scale}")
+        if gamma == "auto":
+            options = dict(deformable=deformable, tolerance=tolerance, fixed=fixed,
+                           gap_scale=gap_scale, refine=refine, min_degree=min_degree,
+                           max_rounds=max_rounds, max_control_points=max_control_points,
+                           per_span=per_span, n_arc=n_arc, per_cell=per_cell,
+                           newton_steps=newton_steps, rcond=rcond, lead=lead,
+                           lead_edge_spans=lead_edge_spans, lead_face_spans=lead_face_spans,
+                           max_correction=max_correction, on_error=on_error)
+            chosen_repair, report = _choose_gamma(reference, options)
+            for field in dataclasses.fields(self):
+                setattr(self, field.name, getattr(chosen_repair, field.name))
+            self.report = report
+            return
         if gamma not in GAMMA_MODES:
-            raise ValueError(f"gamma must be one of {GAMMA_MODES}, got {gamma!r}")
+            raise ValueError(f"gamma must be one of {('auto',) + GAMMA_MODES}, got {gamma!r}")
         if rcond is None:
             rcond = RCOND[gamma]
         if not 0 <= rcond < 1:
@@ -599,7 +624,7 @@ class G0Repair(eqx.Module):
         self.edges = edges
         self.junction_edges = junctions
         self.left_to_retrim = tuple(left)
-        self.report = tuple(report)
+        self.report = G0Report(report, gamma, f"gamma={gamma!r} was asked for")
         self.ranks = tuple(p.rank for p in problems)
         self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)
         self.tolerance = float(tolerance)
@@ -725,3 +750,156 @@ class G0Repair(eqx.Module):
                                 bk.e_val)
             gaps.update({f: out[k] for k, f in enumerate(bk.faces)})
         return jnp.stack([gaps[f] for f in self.faces]) if self.faces else jnp.zeros(0)
+
+
+# -- choosing the Gamma mode ---------------------------------------------------------------
+
+
+class G0Report(tuple):
+    """`G0Repair.report`: one `FaceRefinement` per refined face (it is that tuple), plus what the
+    repair chose and why.
+
+    Attributes:
+        gamma: the Gamma mode used (``"mean"`` or ``"weighted"``).
+        reason: one sentence: asked for, or what the trial morphs measured.
+        trials: per mode tried with ``gamma="auto"``, ``(gamma, gap, correction)``: the largest
+            gap the trial morphs left beyond the reference's own (a fraction of the reference
+            diagonal) and the largest correction as a multiple of the trial morph's move.
+    """
+
+    def __new__(cls, refinements=(), gamma: str = "mean", reason: str = "", trials=()):
+        out = super().__new__(cls, refinements)
+        out.gamma, out.reason, out.trials = gamma, reason, tuple(trials)
+        return out
+
+    def __reduce__(self):
+        return (G0Report, (tuple(self), self.gamma, self.reason, self.trials))
+
+    def __repr__(self) -> str:
+        return f"G0Report(gamma={self.gamma!r}, reason={self.reason!r}, faces={tuple.__repr__(self)})"
+
+
+#: The trial morphs of ``gamma="auto"``: a global inverse-multiquadric field (sigma half the
+#: diagonal) plus a local Wendland-C2 one (sigma an eighth of it) with a handle on each repaired
+#: edge, each part moving up to ``gap_scale`` of the diagonal.  Local moves at the edges matter: on
+#: the fused wing-body, a smooth global field alone was closed 30-50x better than a morph of 12
+#: local handles.  A seeded draw: the choice is reproducible.
+TRIAL_SEED = 20261224
+
+
+def _trial_fields(reference: BRep, faces, edges, move: float):
+    """The trial displacement field (host NumPy: no compiles), each part scaled to ``move``; the
+    local part has a handle at a control point of each of ``edges`` (where gaps open)."""
+    lo, hi = (np.asarray(a, dtype=np.float64) for a in reference.bounding_box())
+    diagonal = float(np.linalg.norm(hi - lo))
+    rng = np.random.default_rng(TRIAL_SEED)
+    points = np.concatenate([np.asarray(reference.faces[f].surface.control_points).reshape(-1, 3)
+                             for f in faces])
+
+    def imq(q):
+        return 1.0 / np.sqrt(1.0 + q * q)
+
+    def wendland_c2(q):
+        return np.where(q < 1.0, np.clip(1.0 - q, 0.0, None) ** 4 * (1.0 + 4.0 * q), 0.0)
+
+    parts = []
+    on_edges = [np.asarray(reference.edges[e].curve.control_points) for e in edges]
+    on_edges = np.stack([q[rng.integers(q.shape[0])] for q in on_edges]) if on_edges else points[:1]
+    for phi, sigma in ((imq, 0.5), (wendland_c2, 1.0 / 8.0)):
+        if phi is imq:
+            centres = lo + rng.uniform(0.0, 1.0, (8, 3)) * (hi - lo)
+        else:
+            centres = on_edges
+        weights = rng.standard_normal((centres.shape[0], 3))
+        part = (phi, centres, weights, sigma * diagonal)
+        size = float(np.max(np.abs(_field_part(part, points))))
+        parts.append((phi, centres, weights * (move / max(size, 1e-300)), sigma * diagonal))
+    return lambda x: sum(_field_part(part, x) for part in parts)
+
+
+def _field_part(part, x):
+    phi, centres, weights, sigma = part
+    x = np.asarray(x, dtype=np.float64)
+    q = np.sqrt(((x[:, None, :] - centres[None]) ** 2).sum(-1)) / sigma
+    return phi(q) @ weights
+
+
+def _trial_morph(brep: BRep, faces, field) -> BRep:
+    """``brep`` with the faces' control points, their edges' curves and vertices moved by
+    ``field`` (what `jaxmorph.morph_brep` does with an RBF morph)."""
+    faces = tuple(faces)
+    edges = sorted({co.edge for f in faces for loop in brep.faces[f].loops for co in loop.coedges})
+    surfaces = list(fc.surface for fc in brep.faces)
+    for f in faces:
+        s = surfaces[f]
+        P = np.asarray(s.control_points).reshape(-1, 3)
+        surfaces[f] = NurbsSurface(jnp.asarray((P + field(P)).reshape(s.control_points.shape)),
+                                   s.knots_u, s.knots_v, s.degree_u, s.degree_v, s.weights)
+    new_edges = list(brep.edges)
+    for e in edges:
+        c = brep.edges[e].curve
+        if c is None:
+            continue
+        Q = np.asarray(c.control_points)
+        new_edges[e] = eqx.tree_at(lambda ed: ed.curve, brep.edges[e],
+                                   NurbsCurve(jnp.asarray(Q + field(Q)), c.knots, c.degree, c.weights))
+    vertices = np.asarray(brep.vertices).copy()
+    used = sorted({v for e in edges for v in brep.edges[e].vertices})
+    if used:
+        vertices[used] += field(vertices[used])
+    out = brep.with_surfaces(surfaces)
+    return eqx.tree_at(lambda b: (b.edges, b.vertices), out, (tuple(new_edges), jnp.asarray(vertices)))
+
+
+def _trial(repair: G0Repair, deformable, move: float) -> tuple[float, float]:
+    """``(gap, correction)`` of ``repair`` on the trial morph: its largest G0 gap on the repaired
+    edges (those between deformable faces) beyond the reference's own (fraction of the diagonal) and its largest correction over
+    the morph's largest move."""
+    if not repair.faces:
+        return 0.0, 0.0
+    own = {e.edge: e.g0 for e in continuity(repair.reference).edges}
+    closable = set(repair.edges) - set(repair.open_edges)  # open edges cannot close (a warning)
+    moved = _trial_morph(repair.reference, deformable,
+                         _trial_fields(repair.reference, deformable, sorted(closable), move))
+    out, corrections = eqx.filter_jit(type(repair).repair)(repair, moved)  # one compile
+    gaps = [max(e.g0 - own.get(e.edge, 0.0), 0.0) for e in continuity(out).edges
+            if e.edge in closable]
+    morph = float(corrections.morph)
+    ratio = float(np.max(np.asarray(corrections.correction))) / morph if morph > 0 else 0.0
+    return (max(gaps) if gaps else 0.0) / repair.diagonal, ratio
+
+
+def _choose_gamma(reference: BRep, options: dict) -> tuple[G0Repair, G0Report]:
+    """``gamma="auto"``: build the paper's mode (``"mean"``); keep it when the trial morph closes
+    to ``tolerance`` within ``max_correction``; otherwise also build ``"weighted"`` and keep
+    whichever leaves the smaller gap among those within bounds (the smaller correction when both
+    reach the tolerance)."""
+    tolerance, bound = options["tolerance"], options["max_correction"]
+    move = options["gap_scale"] * float(reference.diagonal())
+    deformable = set(select_deformable(reference, options["deformable"]))
+    deformable -= set(select_fixed(reference, options["fixed"]))
+    trials, built = [], {}
+    for k, gamma in enumerate(GAMMA_MODES):
+        with warnings.catch_warnings():
+            if k:  # the second build repeats the first one's warnings
+                warnings.simplefilter("ignore")
+            built[gamma] = G0Repair(reference, gamma=gamma, **options)
+        gap, ratio = _trial(built[gamma], sorted(deformable), move)
+        trials.append((gamma, gap, ratio))
+        if gamma == "mean" and gap <= tolerance and ratio <= bound:
+            break
+    within = [t for t in trials if t[2] <= bound] or trials
+    reached = [t for t in within if t[1] <= tolerance]
+    best = min(reached, key=lambda t: t[2]) if reached else min(within, key=lambda t: t[1])
+    shown = "; ".join(f"{g}: gap {gap:.1e} of the diagonal, correction {r:.2g}x the morph"
+                      for g, gap, r in trials)
+    if best[0] == "mean" and len(trials) == 1:
+        why = "the paper's Gamma closed the trial morph to the tolerance"
+    elif reached:
+        why = "it reached the tolerance with the smaller correction"
+    else:
+        why = "no mode reached the tolerance; it left the smaller gap" + (
+            "" if within is not trials else " (every mode corrected beyond max_correction)")
+    chosen = built[best[0]]
+    return chosen, G0Report(tuple(chosen.report), best[0],
+                            f"gamma='auto' chose {best[0]!r}: {why} ({shown})", trials)

@@ -367,7 +367,7 @@ def _probe(brep, face, surface, sides, checks, edge_offset, edge_curves, all_q, 
     return float(ratio.max()), ratio.max(1)
 
 
-RCOND = {"weighted": 1e-6, "mean": 1e-10}  # default relative cutoffs of the pseudo-inverse
+RCOND = {"weighted": 1e-6, "mean": 1e-6}  # default relative cutoffs of the pseudo-inverse
 
 
 def probe_face(brep: BRep, face: int, surface: NurbsSurface, *, per_span: int, n_arc: int,
