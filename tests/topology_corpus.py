@@ -27,6 +27,15 @@ maps each name to a :class:`CorpusModel`: the builder, predicates that pick
 the deformable and the fixed faces of a `jaxmorph.BRep` read from the model
 (usable as ``deformable=`` / ``retrim=`` selectors), and the expected counts.
 
+``Retrim`` status (fixed faces as in ``CORPUS``): (a), (b) (a closed
+junction edge, its vertex on the skin's seam) and (c) are re-trimmed; (d)
+is refused (the fillet's edges at the junction vertices have curved
+p-curves), and (e), (g) are refused (the junction crosses the fixed face's
+seam, so a seam edge of the fixed face ends at a junction vertex: the
+vertex would have to stay on that seam, a condition on the fixed face's
+parameters that the intersection solver does not take yet).
+``tests/corpus_pipeline.py`` runs every model through the pipeline.
+
 A caution found while building (f): ``models.lofted_wing`` (a loft of closed
 two-edge section wires) is valid to ``BRepCheck_Analyzer`` while OCC's mass
 properties of it disagree with its own tessellation (volume 0.1017 against
