@@ -25,6 +25,14 @@ tips), and deforms the grid with `jaxmorph.volume.VolumeDeformer`:
   10^5-node subset, timed in the same run, against jaxmorph's throughput.
 
     python benchmarks/bench_volume.py [--n 58] [--layers 51] [--kernel wendland_c2]
+    python benchmarks/bench_volume.py --size 1e7      # one size up: 100 x 100 per cube face, 171 layers
+
+``--size 1e7`` (issue 24) builds 10,056,168 nodes (9,997,020 hexahedra, 58,808
+wall nodes) and checks the goals: steady state <= 4 s, build <= 60 s, peak
+memory <= 12 GB.  Every time is printed as wall time and as the process's CPU
+time (user + system, all threads, ``resource.getrusage``): on a shared
+machine the wall time grows with the others' load, the CPU time much less;
+on an idle machine the wall time is at most the CPU time.
 
 Timings depend on the machine's load; report them with it.
 """
@@ -42,6 +50,15 @@ import numpy as np
 
 def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def cpu_s() -> float:
+    """This process's CPU time so far (user + system, all threads)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+SIZES = {"1e6": (58, 51), "1e7": (100, 171)}  # nodes per cube-face edge, layers
 
 
 def ellipsoid_ogrid(n: int, layers: int, axes=(1.0, 0.5, 0.25), far: float = 20.0, first: float = 2e-3):
@@ -97,8 +114,12 @@ def wall_morph(wall: np.ndarray, axes=(1.0, 0.5, 0.25), scale: float = 1.0) -> n
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", choices=sorted(SIZES), default=None,
+                        help="preset grid: 1e6 (--n 58 --layers 51) or 1e7 (--n 100 --layers 171)")
     parser.add_argument("--n", type=int, default=58, help="nodes per cube-face edge")
     parser.add_argument("--layers", type=int, default=51)
+    parser.add_argument("--no-quality", dest="quality", action="store_false",
+                        help="skip the cell-quality check of the deformed grid")
     parser.add_argument("--kernel", default="wendland_c2")
     parser.add_argument("--tolerance", type=float, default=1e-3)
     parser.add_argument("--repeat", type=int, default=3)
@@ -108,7 +129,10 @@ def main(argv=None):
                         help="scipy kernel (linear, degree 0, by default: thin_plate_spline needs degree 1, "
                              "whose local fits overshoot off the wall)")
     args = parser.parse_args(argv)
+    if args.size:
+        args.n, args.layers = SIZES[args.size]
 
+    import equinox as eqx
     import jax
 
     import jaxmorph  # noqa: F401
@@ -122,11 +146,12 @@ def main(argv=None):
     d = wall_morph(nodes[wall])
     rss_grid = rss_mb()
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), cpu_s()
     deformer = VolumeDeformer(nodes, wall, far, reference_displacements=d, kernel=args.kernel,
                               tolerance=args.tolerance)
-    build = time.perf_counter() - t
-    print(f"build: {build:.1f} s; {deformer.n_sources} sources retained (greedy, tolerance "
+    build, build_cpu = time.perf_counter() - t, cpu_s() - c
+    print(f"build: {build:.1f} s (CPU {build_cpu:.1f} s); {deformer.n_sources} sources retained "
+          f"(greedy, tolerance "
           f"{args.tolerance:g} x max |d|), {deformer.n_moving:,} nodes can move; "
           f"greedy rounds {len(deformer.history)}")
 
@@ -134,31 +159,35 @@ def main(argv=None):
     t = time.perf_counter()
     x = jax.block_until_ready(deformer(d))
     first = time.perf_counter() - t
-    steady = []
+    steady, steady_cpu = [], []
     for r in range(args.repeat):
         d_r = wall_morph(nodes[wall], scale=1.0 + 0.05 * (r + 1))
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu_s()
         jax.block_until_ready(deformer(d_r))
         steady.append(time.perf_counter() - t)
+        steady_cpu.append(cpu_s() - c)
     rss_after = rss_mb()
-    # the mesh adjoint: dF/d(volume nodes) -> dF/d(wall nodes) through jax.vjp
+    # the mesh adjoint: dF/d(volume nodes) -> dF/d(wall nodes) through jax.vjp.  The deformer is
+    # an argument, not a constant closed over: closed over, its 10^7-entry arrays were embedded
+    # in the program and XLA constant-folded them (minutes of compile at 10^7 nodes).
     cotangent = np.random.default_rng(1).normal(size=nodes.shape)
-    adjoint = jax.jit(lambda c, w: jax.vjp(deformer, w)[1](c)[0])
+    adjoint = eqx.filter_jit(lambda deformer, c, w: jax.vjp(deformer, w)[1](c)[0])
     t = time.perf_counter()
-    jax.block_until_ready(adjoint(cotangent, d))
+    jax.block_until_ready(adjoint(deformer, cotangent, d))
     vjp_first = time.perf_counter() - t
-    t = time.perf_counter()
-    jax.block_until_ready(adjoint(cotangent, d))
-    vjp_steady = time.perf_counter() - t
+    t, c = time.perf_counter(), cpu_s()
+    jax.block_until_ready(adjoint(deformer, cotangent, d))
+    vjp_steady, vjp_cpu = time.perf_counter() - t, cpu_s() - c
     rss_vjp = rss_mb()
     x = np.asarray(x)
     wall_error = float(np.abs(x[wall] - (nodes[wall] + d)).max())
     reduced_error = float(deformer.wall_error(d))
     far_unchanged = bool(np.array_equal(x[far], nodes[far]))
     print(f"deformation: first call {first:.2f} s (includes compilation), steady state "
-          f"{min(steady):.2f} s (best of {args.repeat}: {', '.join(f'{s:.2f}' for s in steady)})")
+          f"{min(steady):.2f} s (best of {args.repeat}: {', '.join(f'{s:.2f}' for s in steady)}; "
+          f"CPU {min(steady_cpu):.2f} s)")
     print(f"mesh adjoint (jax.vjp, dF/dx -> dF/d wall): first call {vjp_first:.2f} s, "
-          f"steady {vjp_steady:.2f} s")
+          f"steady {vjp_steady:.2f} s (CPU {vjp_cpu:.2f} s)")
     print(f"peak RSS: {rss_grid:.0f} MB after the grid, {rss_before:.0f} MB after the build, "
           f"{rss_after:.0f} MB after the deformation calls, {rss_vjp:.0f} MB after the vjp "
           "(process peak, ru_maxrss)")
@@ -166,9 +195,18 @@ def main(argv=None):
     print(f"wall error: reduced interpolant {reduced_error:.2e} (max |d| {d_max:.3f}), "
           f"final {wall_error:.1e}; far field unchanged: {far_unchanged}")
 
-    t = time.perf_counter()
-    report = quality(x, {"hexahedron": hexes}, reference=nodes)
-    print(f"quality ({time.perf_counter() - t:.1f} s): {report.summary()}")
+    report = None
+    if args.quality:
+        t = time.perf_counter()
+        report = quality(x, {"hexahedron": hexes}, reference=nodes)
+        print(f"quality ({time.perf_counter() - t:.1f} s): {report.summary()}")
+    peak = rss_mb()
+    goals = [("steady state <= 4 s (CPU time, an upper bound of an idle machine's wall time)",
+              min(steady_cpu) <= 4.0),
+             ("build <= 60 s (CPU time)", build_cpu <= 60.0),
+             (f"peak memory <= 12 GB (process peak {peak / 1024:.1f} GB)", peak <= 12 * 1024)]
+    for name, ok in goals:
+        print(f"  [{'PASS' if ok else 'MISS'}] {name}")
 
     # scipy, local RBF on all wall nodes, evaluated at a random subset of the nodes
     from scipy.interpolate import RBFInterpolator
@@ -195,10 +233,12 @@ def main(argv=None):
           "scipy's local RBF has no decay to the far field)")
     print(json.dumps({
         "nodes": len(nodes), "hexahedra": len(hexes), "wall_nodes": len(wall), "kernel": args.kernel,
-        "sources": deformer.n_sources, "build_s": build, "first_call_s": first, "steady_s": min(steady),
-        "peak_rss_mb": rss_after, "vjp_s": vjp_steady, "peak_rss_vjp_mb": rss_vjp,
+        "sources": deformer.n_sources, "build_s": build, "build_cpu_s": build_cpu, "first_call_s": first,
+        "steady_s": min(steady), "steady_cpu_s": min(steady_cpu), "peak_rss_mb": rss_after,
+        "vjp_s": vjp_steady, "vjp_cpu_s": vjp_cpu, "peak_rss_vjp_mb": rss_vjp, "peak_rss_end_mb": peak,
         "reduced_wall_error": reduced_error, "wall_error": wall_error,
-        "far_unchanged": far_unchanged, "inverted": report.n_inverted, "min_volume_ratio": report.min_ratio,
+        "far_unchanged": far_unchanged, "inverted": report.n_inverted if report else None,
+        "min_volume_ratio": report.min_ratio if report else None,
         "scipy_subset": len(subset), "scipy_s": t_scipy, "speedup_per_node": rate_ours / rate_scipy,
     }))
 
