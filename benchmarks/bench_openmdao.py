@@ -86,7 +86,7 @@ def _thickness(param):
     fr = np.array([0.15, 0.35, 0.6, 0.85])
     lattice = np.stack([np.stack([le[i] + fr * (te[i] - le[i]), np.full(fr.size, ys[i]),
                                   np.zeros(fr.size)], axis=-1) for i in range(ys.size)])
-    skin = int(np.argmax([f.surface.control_points.size for f in param.reference.faces]))
+    skin = 0  # the skin of the demo wing (G0 repair refines the faces, keeps their order)
     return thickness_3d(param.reference, lattice, (0.0, 0.0, 1.0), faces=[skin], relative=True)
 
 

@@ -76,7 +76,7 @@ def build(size: float):
     fr = np.array([0.15, 0.35, 0.6, 0.85])
     lattice = np.stack([np.stack([le[i] + fr * (te[i] - le[i]), np.full(fr.size, ys[i]), np.zeros(fr.size)],
                                  axis=-1) for i in range(ys.size)])
-    skin = int(np.argmax([f.surface.control_points.size for f in param.reference.faces]))
+    skin = 0  # the skin (G0 repair refines the faces, may give the caps more control points; keeps the order)
     breaks = volume_breakpoints(param.reference)
     v0 = float(volume(param.reference, breaks=breaks))
     constraints = {"thickness": thickness_3d(param.reference, lattice, faces=[skin], relative=True),
