@@ -42,8 +42,14 @@ def bundled_case() -> Path:
 
 
 def _main_face(brep, faces) -> int:
-    """The face with the most control points among ``faces`` (the wing's skin)."""
-    return max(faces, key=lambda i: int(np.prod(brep.faces[i].surface.control_points.shape[:2])))
+    """The widest face among ``faces`` (the wing's skin): the largest product of the two longest
+    sides of its control net's bounding box.  (Not the most control points: G0 repair may refine
+    a small cap past the skin.)"""
+    def extent(i):
+        sides = np.sort(np.ptp(np.asarray(brep.faces[i].surface.control_points).reshape(-1, 3), axis=0))
+        return float(sides[-1] * sides[-2])
+
+    return max(faces, key=extent)
 
 
 def _points(surface, u, v) -> np.ndarray:
