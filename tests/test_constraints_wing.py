@@ -114,6 +114,28 @@ def test_volume_between_stations_derivatives(wing, slab_volume):
     _check_derivatives(brep, bend, slab_volume)
 
 
+def test_closed_volume_two_evaluators_agree(wing):
+    """The enclosed volume with ``breaks``: values from the gather evaluator, derivatives from the
+    dense tensor-product one; both against the closed-volume function of `_constraints`."""
+    from jaxmorph.design._constraints import volume as gather_volume
+
+    brep, _, bend, _ = wing
+    breaks = volume_breakpoints(brep)
+
+    def f(b):
+        return volume(_morphed(brep, bend, b), breaks=breaks)
+
+    def g(b):
+        return gather_volume(_morphed(brep, bend, b), breaks=breaks)
+
+    b = jnp.asarray(B)
+    assert float(jax.jit(f)(b)) == float(jax.jit(g)(b))
+    jf, jg = (np.asarray(jax.jit(jax.jacfwd(h))(b)) for h in (f, g))
+    assert np.abs(jf - jg).max() <= 1e-13 * np.abs(jg).max()
+    rf = np.asarray(jax.jit(jax.grad(f))(b))
+    assert np.abs(rf - jg).max() <= 1e-13 * np.abs(jg).max()
+
+
 def test_volume_errors(wing):
     brep = wing[0]
     with pytest.raises(ValueError, match="stations"):

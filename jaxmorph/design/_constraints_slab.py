@@ -27,6 +27,7 @@ polynomial (non-rational faces), so the quadrature is exact there.
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import jax
@@ -36,8 +37,11 @@ from jax import lax
 from jaxtyping import Array, ArrayLike, Float
 
 from ..brep import BRep
+from ..nurbs import basis_derivatives
 from ._constraints import (
     _basis_ders_np,
+    _curve_d1,
+    _dot,
     _gauss,
     _HostCurve,
     _HostSurface,
@@ -67,6 +71,12 @@ def _axis(axis) -> np.ndarray:
     if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
         raise ValueError(f"axis must be 'x', 'y', 'z' or a non-zero 3-vector, got {axis!r}")
     return a / np.linalg.norm(a)
+
+
+def _check_closed(brep: BRep) -> None:
+    open_shells = [i for i, sh in enumerate(brep.shells) if not sh.closed]
+    if brep.free_faces or not brep.shells or open_shells:
+        raise ValueError("brep is not closed (open shells or free faces); a volume needs a solid")
 
 
 def _stations(stations) -> np.ndarray:
@@ -235,6 +245,100 @@ def _inner_nodes(xp, line: np.ndarray, roots, a_in, xi: np.ndarray):
     return pts[:, :-1, None] + half[..., None] * (xp.asarray(xi) + 1.0), half
 
 
+def _line_derivatives(surface, outer: Array, inner: Array, inner_u: bool) -> tuple[Array, Array, Array]:
+    """``S, S_u, S_v`` at the points (inner[m, ...], outer[m]) (inner along u when ``inner_u``).
+
+    Tensor-product contractions with dense basis rows: first the outer
+    direction once per line (``Q[m] = sum_j N_j(outer_m) P[:, j]``), then the
+    inner basis at each node.  Every step is a dense product, so the reverse
+    pass is one too (a gather of control points per node would transpose to
+    a scatter-add, many times slower on the CPU).
+    """
+    s = surface
+    cp = s.control_points
+    if s.weights is not None:
+        cp = jnp.concatenate([cp * s.weights[..., None], s.weights[..., None]], axis=-1)
+    if not inner_u:
+        cp = jnp.swapaxes(cp, 0, 1)  # (n_inner, n_outer, c)
+    k_in, p_in = (s.knots_u, s.degree_u) if inner_u else (s.knots_v, s.degree_v)
+    k_out, p_out = (s.knots_v, s.degree_v) if inner_u else (s.knots_u, s.degree_u)
+    r_out = basis_derivatives(outer, k_out, p_out, 1)  # (M, 2, n_out)
+    q = jnp.einsum("mdj,ijc->mdic", r_out, cp)  # (M, 2, n_in, c)
+    r_in = basis_derivatives(inner, k_in, p_in, 1)  # (M, ..., 2, n_in)
+    extra = inner.ndim - 1
+    q = q.reshape(q.shape[:1] + (1,) * extra + q.shape[1:])
+    h = jnp.einsum("m...ei,m...dic->m...edc", r_in, q)  # [..., d_inner, d_outer, c]
+    h0, h_in, h_out = h[..., 0, 0, :], h[..., 1, 0, :], h[..., 0, 1, :]
+    if s.weights is not None:
+        w0, w_in, w_out = h0[..., 3:], h_in[..., 3:], h_out[..., 3:]
+        pt = h0[..., :3] / w0
+        h0, h_in, h_out = pt, (h_in[..., :3] - w_in * pt) / w0, (h_out[..., :3] - w_out * pt) / w0
+    return (h0, h_in, h_out) if inner_u else (h0, h_out, h_in)
+
+
+def _face_flux(face, breaks, origin: Array) -> Array:
+    r"""$\iint_D (S - o) \cdot (S_u \times S_v)\,du\,dv$ over the trimmed domain (as the closed
+    volume of `jaxmorph.design._constraints`, same nodes; surface values by `_line_derivatives`)."""
+    s = face.surface
+    su, sv = _spans(s.knots_u, s.degree_u), _spans(s.knots_v, s.degree_v)
+    inner_u = su[0].size <= sv[0].size
+    ia, ib = su if inner_u else sv
+    deg_in, deg_out = (s.degree_u, s.degree_v) if inner_u else (s.degree_v, s.degree_u)
+    xi, wi = _gauss(_inner_points(deg_in, s.is_rational))
+    c_in, c_out = (0, 1) if inner_u else (1, 0)
+    outer_in, outer_out, w_out = [], [], []
+    for loop, lbreaks in zip(face.loops, breaks):
+        for co, cbreaks in zip(loop.coedges, lbreaks):
+            pc = co.pcurve
+            ka, kb = _spans(pc.knots, pc.degree)
+            lo, hi = pc.domain
+            brk = np.unique(np.concatenate([ka, kb, [b for b in cbreaks if lo < b < hi]]))
+            n = _outer_points(deg_in, deg_out, pc.degree, s.is_rational or pc.is_rational)
+            t, w = _segment_nodes(brk, n)
+            uv, duv = _curve_d1(pc, t)
+            sign = -1.0 if co.reversed else 1.0
+            outer_in.append(uv[:, c_in])
+            outer_out.append(uv[:, c_out])
+            w_out.append(sign * jnp.asarray(w) * duv[:, c_out])
+    if not outer_in:
+        return jnp.zeros(())
+    a_in, a_out, wgt = jnp.concatenate(outer_in), jnp.concatenate(outer_out), jnp.concatenate(w_out)
+    ia_, ib_ = jnp.asarray(ia), jnp.asarray(ib)
+    c = jnp.clip(a_in[:, None], ia_, ib_)  # (M, K)
+    half = 0.5 * (c - ia_)
+    x_in = ia_[:, None] + half[..., None] * (jnp.asarray(xi) + 1.0)  # (M, K, n)
+    pos, d_u, d_v = _line_derivatives(s, a_out, x_in, inner_u)
+    f = _dot(pos - origin, jnp.cross(d_u, d_v))
+    inner = jnp.sum(f * jnp.asarray(wi) * half[..., None], axis=(1, 2))
+    flux = jnp.sum(inner * wgt)
+    return flux if inner_u else -flux
+
+
+def _closed_volume_fast(brep: BRep, breaks, origin) -> Array:
+    """The closed volume: values by the gather evaluator (`jaxmorph.design._constraints`, fast
+    forward), derivatives by the dense tensor-product one (`_line_derivatives`, fast reverse)."""
+    return _closed_dual(breaks, brep, origin)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _closed_dual(breaks, brep: BRep, origin: Array) -> Array:
+    return _closed_volume(brep, breaks=breaks, origin=origin, check_closed=False)
+
+
+@_closed_dual.defjvp
+def _closed_dual_jvp(breaks, primals, tangents):
+    value = _closed_dual(breaks, *primals)
+    return value, jax.jvp(lambda b, o: _closed_volume_dense(b, breaks, o), primals, tangents)[1]
+
+
+def _closed_volume_dense(brep: BRep, breaks, origin) -> Array:
+    total = jnp.zeros(())
+    for face, fbreaks in zip(brep.faces, breaks):
+        flux = _face_flux(face, fbreaks, origin)
+        total = total + (-flux if face.reversed else flux)
+    return total / 3.0
+
+
 def volume(
     brep: BRep,
     *,
@@ -283,8 +387,15 @@ def volume(
         rounding for polynomial faces otherwise.
     """
     if stations is None:
-        return _closed_volume(brep, breaks=breaks, origin=origin, subdivide=subdivide,
-                              check_closed=check_closed)
+        if subdivide != 1 or not isinstance(brep, BRep) or breaks is None or len(breaks) != len(brep.faces):
+            return _closed_volume(brep, breaks=breaks, origin=origin, subdivide=subdivide,
+                                  check_closed=check_closed)
+        o = jnp.zeros(3) if origin is None else jnp.asarray(origin, dtype=jnp.float64)
+        if o.shape != (3,):
+            raise ValueError(f"origin must have shape (3,), got {o.shape}")
+        if check_closed:
+            _check_closed(brep)
+        return _closed_volume_fast(brep, breaks, o)
     if not isinstance(brep, BRep):
         raise ValueError(f"brep must be a BRep, got {type(brep).__name__}")
     c = _stations(stations)
@@ -292,9 +403,7 @@ def volume(
     if origin is not None or subdivide != 1:
         raise ValueError("origin and subdivide apply to the closed volume only (no stations)")
     if check_closed:
-        open_shells = [i for i, sh in enumerate(brep.shells) if not sh.closed]
-        if brep.free_faces or not brep.shells or open_shells:
-            raise ValueError("brep is not closed (open shells or free faces); the slab volumes need a solid")
+        _check_closed(brep)
     if breaks is None:
         try:
             breaks = volume_breakpoints(brep)

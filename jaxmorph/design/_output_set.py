@@ -30,6 +30,14 @@ Derivatives, stage by stage:
   cotangents, and runs stage 1's backward pass once.  An output whose seed
   is not given is never evaluated: with only a constraint's seed, the grid
   update is not run at all.
+
+Leaves of stage 1 that do not depend on b (found once by a dependency walk
+over its jaxpr: p-curves without re-trimming, faces that never move) are
+held constant in every stage-2 derivative: no tangent is pushed through
+them and no cotangent pulled back into them.  For the enclosed volume of the
+G0-repaired demo wing this cut the constraint's reverse pass by more than
+half (the quadrature nodes sit on the p-curves: their parameter derivatives
+were the costly part).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jex_core
 from jaxtyping import Array, ArrayLike
 
 from ..grid import ProjectedCurveGrid, ProjectedGrid
@@ -64,12 +73,28 @@ def _pull(pullback, cotangent):
     return pullback(cotangent)[0]
 
 
+def _depends_on_inputs(jaxpr) -> list[bool]:
+    """For each output of ``jaxpr``: whether it depends on an input (not only on constants)."""
+    dep: set = set(jaxpr.invars)
+    for eqn in jaxpr.eqns:
+        if any(not isinstance(v, jex_core.Literal) and v in dep for v in eqn.invars):
+            dep.update(eqn.outvars)
+    return [not isinstance(v, jex_core.Literal) and v in dep for v in jaxpr.outvars]
+
+
+def _fill_pull(pullback, zeros, cotangent):
+    """A stage-2 pull-back over the varying leaves, with zeros for the constant ones."""
+    d_var, d_b = pullback(cotangent)
+    return eqx.combine(d_var, zeros), d_b
+
+
 class _ModelStage:
     """Stage 1, b -> the array leaves of the morphed model, compiled once per `Parameterization`."""
 
     def __init__(self, parameterization: Parameterization):
         self.parameterization = parameterization
         self._static = None
+        self._varying = None
         self._compiled: dict[str, Callable] = {}
 
     @classmethod
@@ -116,6 +141,24 @@ class _ModelStage:
 
     def combine(self, arrays):
         return eqx.combine(arrays, self.static())
+
+    def varying(self):
+        """A pytree like `arrays` of bools: whether each leaf depends on b at all.
+
+        Found once from the traced stage (a dependency walk over its jaxpr,
+        conservative through nested calls).  Leaves that do not depend on b
+        (p-curves without re-trimming, faces that never move) are held
+        constant in stage 2's derivatives: no tangent pushed through them,
+        no cotangent pulled back into them.
+        """
+        if self._varying is None:
+            p = self.parameterization
+            b = jax.ShapeDtypeStruct((p.size,), jnp.float64)
+            closed = jax.make_jaxpr(lambda x: jax.tree_util.tree_leaves(self.arrays(p._stages, x)))(b)
+            flags = _depends_on_inputs(closed.jaxpr)
+            treedef = jax.tree_util.tree_structure(jax.eval_shape(lambda x: self.arrays(p._stages, x), b))
+            self._varying = jax.tree_util.tree_unflatten(treedef, flags)
+        return self._varying
 
     def compiled(self, kind: str) -> Callable:
         fn = self._compiled.get(kind)
@@ -300,19 +343,39 @@ class OutputSet:
             return fn
         self._ensure_static()
         f = out.fn
+        mask = self._model.varying() if out.needs_model else None
+
+        def split(a):
+            """(varying, constant) leaves of the model arrays (all varying for outputs of b only)."""
+            return (a, None) if mask is None else eqx.partition(a, mask)
+
+        def join(var, const):
+            return var if mask is None else eqx.combine(var, const)
+
         if kind == "value":
             fn = eqx.filter_jit(f)
         elif kind == "jvp":
-            fn = eqx.filter_jit(lambda s, a, b, da, db: jax.jvp(lambda x, y: f(s, x, y), (a, b), (da, db))[1])
+            def jvp(s, a, b, da, db):
+                var, const = split(a)
+                return jax.jvp(lambda x, y: f(s, join(x, const), y), (var, b), (split(da)[0], db))[1]
+            fn = eqx.filter_jit(jvp)
         elif kind == "jacobian":
             def jac(s, a, b, ja):
+                var, const = split(a)
                 eye = jnp.eye(b.shape[0], dtype=b.dtype)
-                push = jax.vmap(lambda ta, tb: jax.jvp(lambda x, y: f(s, x, y), (a, b), (ta, tb))[1],
-                                in_axes=(-1, -1), out_axes=-1)
-                return push(ja, eye)
+                push = jax.vmap(lambda ta, tb: jax.jvp(lambda x, y: f(s, join(x, const), y), (var, b),
+                                                       (ta, tb))[1], in_axes=(-1, -1), out_axes=-1)
+                return push(split(ja)[0], eye)
             fn = eqx.filter_jit(jac)
         elif kind == "linearize":
-            fn = eqx.filter_jit(lambda s, a, b: jax.vjp(lambda x, y: f(s, x, y), a, b))
+            def lin(s, a, b):
+                var, const = split(a)
+                y, pull = jax.vjp(lambda x, yb: f(s, join(x, const), yb), var, b)
+                if mask is None:
+                    return y, pull
+                zeros = jax.tree_util.tree_map(jnp.zeros_like, const)
+                return y, jax.tree_util.Partial(_fill_pull, pull, zeros)
+            fn = eqx.filter_jit(lin)
         else:  # pragma: no cover - internal
             raise AssertionError(kind)
         out.compiled[kind] = fn
