@@ -130,6 +130,8 @@ def test_closed_volume_two_evaluators_agree(wing):
 
     b = jnp.asarray(B)
     assert float(jax.jit(f)(b)) == float(jax.jit(g)(b))
+    value, _ = jax.jit(lambda b: jax.jvp(f, (b,), (b,)))(b)
+    assert abs(float(value) / float(jax.jit(g)(b)) - 1.0) <= 1e-14
     jf, jg = (np.asarray(jax.jit(jax.jacfwd(h))(b)) for h in (f, g))
     assert np.abs(jf - jg).max() <= 1e-13 * np.abs(jg).max()
     rf = np.asarray(jax.jit(jax.grad(f))(b))

@@ -327,8 +327,9 @@ def _closed_dual(breaks, brep: BRep, origin: Array) -> Array:
 
 @_closed_dual.defjvp
 def _closed_dual_jvp(breaks, primals, tangents):
-    value = _closed_dual(breaks, *primals)
-    return value, jax.jvp(lambda b, o: _closed_volume_dense(b, breaks, o), primals, tangents)[1]
+    # value and tangent from the dense evaluator (the same volume up to rounding): linearizing
+    # then runs one forward pass, not two
+    return jax.jvp(lambda b, o: _closed_volume_dense(b, breaks, o), primals, tangents)
 
 
 def _closed_volume_dense(brep: BRep, breaks, origin) -> Array:
