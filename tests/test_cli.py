@@ -225,7 +225,7 @@ def test_g0_gamma_reaches_the_repair(small, tmp_path):
     from jaxmorph.cli._case import load_case
     from jaxmorph.cli._run import _build
 
-    assert load_case(small / "case.toml").g0_gamma == "mean"
+    assert load_case(small / "case.toml").g0_gamma == "auto"  # G0Repair's default (issue 19)
     path, _ = _broken(small, tmp_path, 'repair = "none"', 'repair = "g0"\ng0_gamma = "Weighted"')
     case = load_case(path)
     assert case.g0_gamma == "weighted"

@@ -224,3 +224,24 @@ def test_write_step_refuses_a_blown_up_face_and_writes_nothing(wing, tmp_path):
     assert check_step(tmp_path / "wing.step").valid
     write_step(blown, target, check=False)
     assert target.exists()
+
+
+def test_a_face_that_folds_over_is_refused(forced):
+    """The fold check: a face whose normal reverses along its edges (here the tip cap's net
+    mirrored in u, the surface turned inside out) is a warning naming it by default, a
+    `RepairError` with on_fold="raise", even when the corrections are within bounds; the reference
+    passes."""
+    g0 = forced.g0
+    _, corrections = g0.repair(g0.reference)  # zero morph: zero corrections
+    assert g0.check(corrections, brep=g0.reference) == []
+    cap = 3
+    s = g0.reference.faces[cap].surface
+    surfaces = [f.surface for f in g0.reference.faces]
+    surfaces[cap] = jm.NurbsSurface(s.control_points[::-1], s.knots_u, s.knots_v, s.degree_u, s.degree_v,
+                                    s.weights)
+    folded = g0.reference.with_surfaces(surfaces)
+    with pytest.raises(jm.RepairError, match=rf"face {cap} folds over: its normal reverses at \d+ of \d+ "
+                                             r"points along its edges"):
+        g0.check(corrections, brep=folded, on_fold="raise")
+    with pytest.warns(UserWarning, match=rf"face {cap} folds over"):
+        assert len(g0.check(corrections, brep=folded)) == 1

@@ -481,13 +481,14 @@ class Parameterization:
                 return model, nodes, (found[0] if found else None)
             fn = self._compiled[("forward", None)] = eqx.filter_jit(forward)
         model, nodes, corrections = fn(self._stages, b)
-        self._check_corrections(corrections, b)
+        self._check_corrections(corrections, b, model)
         return model, nodes
 
-    def _check_corrections(self, corrections, b: Array) -> None:
-        """`G0Repair.check` on the host for the corrections at b (None: no G0 repair); b is recorded."""
+    def _check_corrections(self, corrections, b: Array, model=None) -> None:
+        """`G0Repair.check` on the host for the corrections at b (None: no G0 repair), with the
+        fold check when the model at b is given; b is recorded."""
         if corrections is not None:
-            self._stages.g0.check(corrections)
+            self._stages.g0.check(corrections, brep=model)
             self._checked_b = np.asarray(b)
 
     def _needs_check(self, b: Array) -> bool:

@@ -55,9 +55,10 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float, Int
+from scipy.spatial import cKDTree
 
 from ..brep import BRep, continuity
-from ..nurbs import NurbsCurve, NurbsSurface
+from ..nurbs import NurbsCurve, NurbsSurface, surface_derivatives_numpy
 from ..rbf import kernel_function
 from ._lead import Lead, refine_for_lead
 from ._setup import (
@@ -205,7 +206,7 @@ def _spread_weights_jvp(primals, tangents):
     return W, A_inv @ (ddG - dAW * g_mask[:, None])
 
 
-def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):
+def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask, s_mask):
     """One (padded) face: the repaired control points (nP, 3).
 
     The Gamma corrections are $\\delta P_\\Gamma = G\\,\\delta P + H\\,\\delta Q$ with
@@ -222,8 +223,38 @@ def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask):
     sigma = jnp.where(moved, 4.0 * jnp.sqrt(jnp.where(moved, s2, 1.0)), 1.0)
     XG, XN = S_g.T @ P, S_n.T @ P
     # padding Gamma points have W = 0, so they add nothing to the sum
-    dN = jnp.where(moved, _kernel_sum(XN, XG, _spread_weights(XG, sigma, dG, g_mask), sigma), 0.0) * nm
+    # coincident Gamma points (a closed skin's seam rows, a collapsed pole) are one spreading centre:
+    # as two, they made the kernel matrix singular up to its 1e-12 shift and the spread corrections
+    # and their derivatives noise (30 % off central differences on the fused wing-body)
+    W = _spread_weights(XG, sigma, dG * s_mask[:, None], s_mask)
+    dN = jnp.where(moved, _kernel_sum(XN, XG, W, sigma), 0.0) * nm
     return P + S_g @ (dG * gm) + S_n @ dN
+
+
+#: Sample points per face for the fold check (a subset of the test points along the p-curves).
+FOLD_SAMPLES = 256
+
+
+def _unit_normals(surface: NurbsSurface, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals ``S_u x S_v`` at ``uv`` and where they are defined (not at a collapsed pole)."""
+    d = surface_derivatives_numpy(surface, uv[:, 0], uv[:, 1], 1)
+    n = np.cross(d[:, 1, 0], d[:, 0, 1])
+    size = np.linalg.norm(n, axis=1)
+    scale = np.linalg.norm(d[:, 1, 0], axis=1) * np.linalg.norm(d[:, 0, 1], axis=1)
+    ok = size > 1e-8 * np.maximum(scale, 1e-300)
+    return n / np.where(ok, size, 1.0)[:, None], ok
+
+
+def _fold_samples(surface: NurbsSurface, sides) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv, normals)``: up to `FOLD_SAMPLES` test points of a face and its reference normals
+    (NaN where undefined)."""
+    uv = np.concatenate([np.asarray(sd.uv) for sd in sides]) if sides else np.zeros((0, 2))
+    if uv.shape[0] > FOLD_SAMPLES:
+        uv = uv[np.linspace(0, uv.shape[0] - 1, FOLD_SAMPLES).round().astype(int)]
+    if not uv.shape[0]:
+        return uv, np.zeros((0, 3))
+    normals, ok = _unit_normals(surface, uv)
+    return uv, np.where(ok[:, None], normals, np.nan)
 
 
 def _user_stacklevel() -> int:
@@ -270,6 +301,17 @@ def _groups(problems, surfaces) -> list[list[int]]:
     return list(groups.values())
 
 
+def _distinct(points: np.ndarray) -> np.ndarray:
+    """1 for the first of each group of coincident points (within 1e-10 of their spread), else 0."""
+    keep = np.ones(points.shape[0])
+    if points.shape[0] < 2:
+        return keep
+    tol = 1e-10 * max(float(np.ptp(points, axis=0).max()), 1e-300)
+    for i, j in sorted(cKDTree(points).query_pairs(tol)):
+        keep[max(i, j)] = 0.0
+    return keep
+
+
 class _Bucket(eqx.Module):
     """The padded, stacked G0 problems of a group of faces of similar size."""
 
@@ -281,6 +323,7 @@ class _Bucket(eqx.Module):
     pinv: Float[Array, "f g t"]
     g_idx: Int[Array, "f g"]
     g_mask: Float[Array, "f g"]
+    s_mask: Float[Array, "f g"]
     n_idx: Int[Array, "f o"]
     n_mask: Float[Array, "f o"]
     G: Float[Array, "f g n"]
@@ -307,6 +350,8 @@ class _Bucket(eqx.Module):
         self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems]))
         self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems]))
         self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems]))
+        self.s_mask = jnp.asarray(np.stack([_pad(_distinct(np.asarray(sf.control_points).reshape(-1, 3)[p.gamma]),
+                                                 (nG,)) for sf, p in zip(surfaces, problems)]))
         self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems]))
         self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems]))
         # the linear part as dense matrices: dG = G dP + H dQ[q_idx] (see _repair_face)
@@ -412,6 +457,13 @@ class G0Repair(eqx.Module):
             ill-conditioned face that the repair would distort (`check`).
         on_error: ``"raise"`` (default): such a correction is a
             `RepairError` naming the face; ``"warn"``: a warning.
+        on_fold: what a face whose normal reverses along its edges after
+            the repair gets (`folds`): ``"warn"`` (default) or ``"raise"``.
+            A warning by default because OCC's checker accepts such folds
+            where they are small: on the fused wing-body's closed, thin
+            trailing edge (rows 1e-3 chord apart) corrections of 0.3x the
+            morph reverse the skin's normal at 3 of 256 seam points, and the
+            written STEP is valid.
 
     Attributes:
         reference: the (refined) reference model; morph this one.
@@ -487,9 +539,12 @@ class G0Repair(eqx.Module):
     rcond: float = eqx.field(static=True)
     max_correction: float = eqx.field(static=True)
     on_error: str = eqx.field(static=True)
+    on_fold: str = eqx.field(static=True)
     diagonal: float = eqx.field(static=True)
     open_edges: tuple[int, ...] = eqx.field(static=True)
     lead: Lead | None
+    fold_uv: tuple[Array, ...]
+    fold_normals: tuple[Array, ...]
 
     def __init__(self, reference: BRep, deformable=None, tolerance: float = 1e-7, *, fixed=None,
                  gap_scale: float = 1e-2, refine: bool = True, min_degree: int = 3,
@@ -497,7 +552,7 @@ class G0Repair(eqx.Module):
                  n_arc: int = 24, per_cell: int = 4,
                  newton_steps: int = 3, rcond: float | None = None, gamma: str = "auto",
                  lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16,
-                 max_correction: float = 10.0, on_error: str = "raise"):
+                 max_correction: float = 10.0, on_error: str = "raise", on_fold: str = "warn"):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
@@ -509,7 +564,7 @@ class G0Repair(eqx.Module):
                            per_span=per_span, n_arc=n_arc, per_cell=per_cell,
                            newton_steps=newton_steps, rcond=rcond, lead=lead,
                            lead_edge_spans=lead_edge_spans, lead_face_spans=lead_face_spans,
-                           max_correction=max_correction, on_error=on_error)
+                           max_correction=max_correction, on_error=on_error, on_fold=on_fold)
             chosen_repair, report = _choose_gamma(reference, options)
             for field in dataclasses.fields(self):
                 setattr(self, field.name, getattr(chosen_repair, field.name))
@@ -527,6 +582,8 @@ class G0Repair(eqx.Module):
             raise ValueError(f"max_correction must be positive, got {max_correction}")
         if on_error not in ON_ERROR:
             raise ValueError(f"on_error must be one of {list(ON_ERROR)}, got {on_error!r}")
+        if on_fold not in ON_ERROR:
+            raise ValueError(f"on_fold must be one of {list(ON_ERROR)}, got {on_fold!r}")
         chosen = select_deformable(reference, deformable)
         junctions: tuple[int, ...] = ()
         if fixed is not None:
@@ -588,7 +645,7 @@ class G0Repair(eqx.Module):
                 report.append(rep)
         refined = reference.with_surfaces(surfaces)
 
-        problems, left = [], []
+        problems, left, samples = [], [], {}
         for f in faces:
             sides = sides_of(refined, f, surfaces[f], per_span, n_arc, per_cell, newton_steps,
                              edges=shared)
@@ -600,6 +657,7 @@ class G0Repair(eqx.Module):
             problem = build_problem(f, surfaces[f], sides, offset, curves, rcond, frozen, gamma)
             if problem.gamma.size:
                 problems.append(problem)
+                samples[f] = _fold_samples(surfaces[f], sides)
         # faces whose every Gamma point reaches a junction are left out: renumber the edge points
         faces = tuple(p.face for p in problems)
         kept_edges = tuple(sorted({e for f in faces for e in uses(f, shared)}))
@@ -632,8 +690,11 @@ class G0Repair(eqx.Module):
         self.rcond = float(rcond)
         self.max_correction = float(max_correction)
         self.on_error = on_error
+        self.on_fold = on_fold
         self.diagonal = float(np.linalg.norm(hi - lo))
         self.open_edges = _warn_open_edges(reference, chosen, junctions, shared)
+        self.fold_uv = tuple(jnp.asarray(samples[f][0]) for f in faces)
+        self.fold_normals = tuple(jnp.asarray(samples[f][1]) for f in faces)
 
     # -- calling ------------------------------------------------------------------
 
@@ -663,7 +724,7 @@ class G0Repair(eqx.Module):
         """
         out, corrections = self.repair(brep)
         if not isinstance(corrections.morph, jax.core.Tracer):
-            self.check(corrections)
+            self.check(corrections, brep=out)
         return out
 
     def repair(self, brep: BRep) -> tuple[BRep, G0Corrections]:
@@ -674,12 +735,13 @@ class G0Repair(eqx.Module):
         if not self.faces:
             return brep, G0Corrections(jnp.zeros(0), jnp.zeros(()), ())
         dQ = self._edge_points(brep) - self.Q_ref
-        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 7)
+        repair = jax.vmap(_repair_face, in_axes=(0, 0, None) + (0,) * 8)
         surfaces = list(f.surface for f in brep.faces)
         moves, corrections = [jnp.max(jnp.abs(dQ))], {}
         for bk in self.buckets:
             P = self._arrays(brep, bk)
-            new = repair(P, P - bk.P_ref, dQ, bk.G, bk.H, bk.q_idx, bk.S_g, bk.S_n, bk.g_mask, bk.n_mask)
+            new = repair(P, P - bk.P_ref, dQ, bk.G, bk.H, bk.q_idx, bk.S_g, bk.S_n, bk.g_mask, bk.n_mask,
+                         bk.s_mask)
             moves.append(jnp.max(jnp.abs(P - bk.P_ref)))  # padding rows are zero in both
             size = jnp.max(jnp.abs(new - P), axis=(1, 2))
             for k, f in enumerate(bk.faces):
@@ -692,7 +754,8 @@ class G0Repair(eqx.Module):
                                jnp.max(jnp.stack(moves)), self.faces)
         return brep.with_surfaces(surfaces), report
 
-    def check(self, corrections: G0Corrections, on_error: str | None = None) -> list[str]:
+    def check(self, corrections: G0Corrections, on_error: str | None = None,
+              brep: BRep | None = None, on_fold: str | None = None) -> list[str]:
         r"""Refuse corrections beyond ``max_correction`` times the morph's largest move.
 
         A face is out of bounds when its largest control-point correction
@@ -703,6 +766,16 @@ class G0Repair(eqx.Module):
         setting).  Returns the messages (empty when within bounds).  Every
         figure is absolute or relative to the *reference* model's diagonal,
         never to the repaired model's.
+
+        With ``brep`` (the repaired model, concrete arrays) each repaired
+        face is also checked for folds (``on_fold``: None, the repair's own
+        setting; ``"warn"`` by default, since OCC accepts some of them, see
+        ``on_fold`` in the class): its normal at points along its
+        p-curves (the edges, where the corrections act) must not reverse
+        against the reference's.  A surface that turns over there makes the
+        face's wire cross itself in space (OCC: ``SelfIntersectingWire``,
+        ``UnorientableShape``); the p-curves themselves never change in the
+        repair, so their loops keep their (u, v) shape and orientation.
         """
         correction = np.asarray(corrections.correction, dtype=np.float64)
         morph = float(corrections.morph)
@@ -725,12 +798,41 @@ class G0Repair(eqx.Module):
         on_error = self.on_error if on_error is None else on_error
         if on_error not in ON_ERROR:
             raise ValueError(f"on_error must be one of {list(ON_ERROR)}, got {on_error!r}")
+        on_fold = self.on_fold if on_fold is None else on_fold
+        if on_fold not in ON_ERROR:
+            raise ValueError(f"on_fold must be one of {list(ON_ERROR)}, got {on_fold!r}")
+        folds = self.folds(brep) if brep is not None else []
+        if folds:
+            if on_fold == "raise":
+                raise RepairError("\n".join(messages + folds))
+            for m in folds:
+                warnings.warn(m, UserWarning, stacklevel=_user_stacklevel())
         if messages:
             if on_error == "raise":
                 raise RepairError("\n".join(messages))
             for m in messages:
                 warnings.warn(m, UserWarning, stacklevel=_user_stacklevel())
-        return messages
+        return messages + folds
+
+    def folds(self, brep: BRep) -> list[str]:
+        """One message per repaired face of ``brep`` whose normal reverses against the reference's
+        at some of its sample points along the p-curves (host NumPy; empty: no fold)."""
+        out = []
+        for f, uv, normals in zip(self.faces, self.fold_uv, self.fold_normals):
+            uv, normals = np.asarray(uv), np.asarray(normals)
+            if not uv.shape[0]:
+                continue
+            now, ok = _unit_normals(brep.faces[f].surface, uv)
+            live = ok & np.all(np.isfinite(normals), axis=1)
+            flipped = live & (np.sum(now * normals, axis=1) < 0.0)
+            if flipped.any():
+                out.append(f"G0Repair: face {f} folds over: its normal reverses at {int(flipped.sum())} of "
+                           f"{int(live.sum())} points along its edges (first at (u, v) = "
+                           f"{tuple(round(float(x), 6) for x in uv[np.argmax(flipped)])}): the surface turns over "
+                           "at its boundary, where the wire can cross itself (OCC's checker accepts small "
+                           "folds).  Morph less at once, or try the other gamma or more refinement "
+                           "(max_rounds=)")
+        return out
 
     def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
         """Largest ``|S(pc(s)) - C(t)|`` over each repaired face's test points (in the order of
