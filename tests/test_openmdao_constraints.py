@@ -153,6 +153,8 @@ def test_constraints_as_component_outputs(wing, derivatives, tmp_path, monkeypat
     prob.set_val("geo.b", [0.5, -0.3, 0.2])
     prob.run_model()
     assert comp.output_names == tuple(constraints)
+    varying = jax.tree_util.tree_leaves(comp.output_set._model.varying())
+    assert 0 < sum(varying) < len(varying)  # no re-trimming: the p-curves are held constant
     data = prob.check_partials(out_stream=None, method="fd", form="central", step=STEP)["geo"]
     for name in constraints:
         info = data[name, "b"]
