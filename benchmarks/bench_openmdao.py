@@ -31,11 +31,22 @@ state after compilation):
 
 Target (issue 22): a reverse product with only the constraint's seed <= 1.5x
 one constraint evaluation.  Measured (wall clock, 2 cores shared with other
-jobs, 540 nodes, 9 designs): thickness first 1.42x, next 0.46x (first /
-full surface vjp 1.17); volume first 5.4x, next 2.4x: the volume's own
-backward pass (Gauss quadrature over trimmed faces: gathers of control
-points whose transposes are scatter-adds) costs about twice its forward
-pass, whatever the surface does; compute matrix-free / dense 1.13.
+jobs, 540 nodes, 3 designs; the G0 repair now refines the caps to bicubic
+11 x 27 nets, so the enclosed volume integrates ~270,000 nodes):
+
+* before (gathers of control points per quadrature node, every model leaf
+  differentiated): thickness first 0.96x, next 0.30x; volume first 11.2x
+  (1,508 ms against 135 ms), next 6.7x.  The volume's backward pass
+  transposed the per-node gathers into scatter-adds and differentiated the
+  nodes' parameters along p-curves that never change without re-trimming;
+* now (`OutputSet` holds the leaves that do not depend on b constant; the
+  enclosed volume's derivatives come from dense tensor-product contractions
+  along the quadrature lines): thickness first 0.96x, next 0.52x; volume
+  first 4.4x (356 ms against 81 ms), next 0.78x (63 ms).  The first product
+  still linearizes the volume at b (its forward pass with residuals, about
+  3x its value); later products at the same b meet the target.  compute
+  matrix-free / dense 1.15.
+
 OpenBLAS runs on one thread (see bench_sensitivity.py: its pool threads
 spin on a shared machine).
 """
