@@ -52,7 +52,8 @@ def _wing():
     dofs = [jm.Dof(0, k, "z", 0.05, lower=-2.0, upper=2.0) for k in range(3)] + [jm.Dof(0, 2, "x", 0.05)]
     param = Parameterization(brep, jm.DesignSpace([step], dofs), repair="g0", surface_grid=mesh.nodes)
     breaks = volume_breakpoints(param.reference)
-    skin = int(np.argmax([f.surface.control_points.size for f in param.reference.faces]))
+    # the skin is the read model's largest face (G0's refinement makes the tip cap larger than it)
+    skin = int(np.argmax([f.surface.control_points.size for f in brep.faces]))
     tip = jnp.array([[0.5, 0.9]])
     constraints = {"volume": lambda m: volume(m, breaks=breaks),
                    "tip": lambda m: point_offset(m.faces[skin].surface, tip, jnp.zeros(3))}

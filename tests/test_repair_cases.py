@@ -128,15 +128,20 @@ def test_m6_like_domain_jacobian_is_central_differences(m6):
 # ---------------------------------------------------------------- corpus (a) and (f)
 
 
+def _corpus_case(tmp_path_factory, key, name, local_scale, span=None):
+    """``(brep, parameterization with the default G0 repair, folder with the reference STEP)``."""
+    brep = brep_from_occ(topology_corpus.CORPUS[key].build().wrapped, name=name)
+    lo, hi = (np.asarray(a) for a in brep.bounding_box())
+    design = _two_step(lo, hi, 0.8, local_scale, float(hi[1]) if span is None else span)
+    param = jm.Parameterization(brep, design, repair="g0")
+    folder = tmp_path_factory.mktemp(name.split()[0])
+    jm.write_step(brep, folder / f"{name.split()[0]}_reference.step")
+    return brep, param, folder
+
+
 @pytest.fixture(scope="module")
 def fused(tmp_path_factory):
-    brep = brep_from_occ(topology_corpus.CORPUS["a"].build().wrapped, name="fused wing-body")
-    lo, hi = (np.asarray(a) for a in brep.bounding_box())
-    design = _two_step(lo, hi, 0.8, 0.03, 3.0)
-    param = jm.Parameterization(brep, design, repair="g0")
-    folder = tmp_path_factory.mktemp("fused")
-    jm.write_step(brep, folder / "fused_reference.step")
-    return brep, param, folder
+    return _corpus_case(tmp_path_factory, "a", "fused wing-body", 0.03, span=3.0)
 
 
 def test_fused_wing_body_stays_valid_after_the_repair(fused):
@@ -163,13 +168,7 @@ def test_fused_wing_body_jacobian_is_central_differences(fused):
 
 @pytest.fixture(scope="module")
 def five_patch(tmp_path_factory):
-    brep = brep_from_occ(topology_corpus.CORPUS["f"].build().wrapped, name="five-patch wing")
-    lo, hi = (np.asarray(a) for a in brep.bounding_box())
-    design = _two_step(lo, hi, 0.8, 0.02, float(hi[1]))
-    param = jm.Parameterization(brep, design, repair="g0")
-    folder = tmp_path_factory.mktemp("five")
-    jm.write_step(brep, folder / "five_reference.step")
-    return brep, param, folder
+    return _corpus_case(tmp_path_factory, "f", "five-patch wing", 0.02)
 
 
 def test_five_patch_wing_default_closes_to_the_tolerance(five_patch):
@@ -178,7 +177,7 @@ def test_five_patch_wing_default_closes_to_the_tolerance(five_patch):
     assert report.gamma in ("mean", "weighted") and "gamma='auto' chose" in report.reason
     assert [t[0] for t in report.trials][0] == "mean"
     b = np.array([1.0, 0.5, -0.8, 1.0, 0.6, -0.9])
-    _check_case(param, brep, b, None, folder, "five")
+    _check_case(param, brep, b, None, folder, "five-patch")
 
 
 def test_five_patch_wing_jacobian_is_central_differences(five_patch):

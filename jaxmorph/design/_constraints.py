@@ -102,8 +102,13 @@ def _curve_d1(curve: NurbsCurve, t: np.ndarray) -> tuple[Array, Array]:
     compile than the general evaluator, and exact.
     """
     span, ders = _basis_ders_np(t, curve.knots, curve.degree, 1)
-    n0, n1 = ders[:, 0], ders[:, 1]
     idx = jnp.asarray(span[:, None] - curve.degree + np.arange(curve.degree + 1))
+    return _curve_rows(curve, idx, ders[:, 0], ders[:, 1])
+
+
+def _curve_rows(curve, idx: Array, n0: Array, n1: Array) -> tuple[Array, Array]:
+    """Points and first derivatives of ``curve`` from basis rows found on the host: control
+    points ``idx`` (N, p+1) with basis values ``n0`` and first derivatives ``n1``."""
     pts = curve.control_points[idx]  # (N, p+1, d)
     if curve.weights is None:
         return jnp.einsum("ka,kad->kd", n0, pts), jnp.einsum("ka,kad->kd", n1, pts)
@@ -524,6 +529,19 @@ def volume_breakpoints(brep: BRep) -> tuple[tuple[tuple[tuple[float, ...], ...],
     return tuple(out)
 
 
+def _inner_layout(s):
+    """How a face's flux integral runs: inside along the direction with fewer knot spans.
+    ``(inner_u, span starts, span ends, inner degree, outer degree, Gauss nodes, weights, inner
+    coordinate, outer coordinate)``."""
+    su, sv = _spans(s.knots_u, s.degree_u), _spans(s.knots_v, s.degree_v)
+    inner_u = su[0].size <= sv[0].size
+    ia, ib = su if inner_u else sv
+    deg_in, deg_out = (s.degree_u, s.degree_v) if inner_u else (s.degree_v, s.degree_u)
+    xi, wi = _gauss(_inner_points(deg_in, s.is_rational))
+    c_in, c_out = (0, 1) if inner_u else (1, 0)
+    return inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out
+
+
 def _inner_points(degree: int, rational: bool) -> int:
     n = math.ceil(3 * degree / 2)
     return n + 8 if rational else n
@@ -541,13 +559,7 @@ def _outer_points(p: int, q: int, r: int, rational: bool) -> int:
 def _face_flux(face, breaks, origin: Array, subdivide: int) -> Array:
     r"""$\iint_D S \cdot (S_u \times S_v)\,du\,dv$ over the face's trimmed domain D."""
     s = face.surface
-    # integrate inside along the direction with fewer spans
-    su, sv = _spans(s.knots_u, s.degree_u), _spans(s.knots_v, s.degree_v)
-    inner_u = su[0].size <= sv[0].size
-    ia, ib = su if inner_u else sv
-    deg_in, deg_out = (s.degree_u, s.degree_v) if inner_u else (s.degree_v, s.degree_u)
-    xi, wi = _gauss(_inner_points(deg_in, s.is_rational))
-    c_in, c_out = (0, 1) if inner_u else (1, 0)
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(s)
     outer_in, outer_out, w_out = [], [], []
     for loop, lbreaks in zip(face.loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):

@@ -21,6 +21,7 @@ from jax import lax
 from jaxtyping import Array
 
 from ._constraints import _basis_ders_np
+from ._constraints import _curve_rows as _curve_rows  # noqa: F401  (the slab volume's)
 
 __all__: list[str] = []
 
@@ -64,15 +65,3 @@ def _from_rows(surface, rows, order: int) -> Array:
                         val = val - math.comb(k, i) * math.comb(l, j) * w[:, i, j, None] * out[k - i][l - j]
             out[k][l] = val / w[:, 0, 0, None]
     return jnp.stack([jnp.stack(row, axis=1) for row in out], axis=1)
-
-
-def _curve_rows(curve, idx: Array, n0: Array, n1: Array) -> tuple[Array, Array]:
-    """Points and first derivatives of ``curve`` from basis rows found on the host (as `_curve_d1`)."""
-    pts = curve.control_points[idx]
-    if curve.weights is None:
-        return jnp.einsum("ka,kad->kd", n0, pts), jnp.einsum("ka,kad->kd", n1, pts)
-    w = curve.weights[idx]
-    a, da = jnp.einsum("ka,kad->kd", n0 * w, pts), jnp.einsum("ka,kad->kd", n1 * w, pts)
-    wt, dwt = jnp.sum(n0 * w, axis=1)[:, None], jnp.sum(n1 * w, axis=1)[:, None]
-    c = a / wt
-    return c, (da - dwt * c) / wt

@@ -42,10 +42,9 @@ from ._constraints import (
     _basis_ders_np,
     _curve_d1,
     _dot,
-    _gauss,
     _HostCurve,
     _HostSurface,
-    _inner_points,
+    _inner_layout,
     _outer_points,
     _segment_nodes,
     _spans,
@@ -135,12 +134,7 @@ def _face_slabs(face, breaks, axis: np.ndarray, stations: np.ndarray) -> Array:
     surface there is shifted to first order from the host's nodes.
     """
     s = face.surface
-    su, sv = _spans(s.knots_u, s.degree_u), _spans(s.knots_v, s.degree_v)
-    inner_u = su[0].size <= sv[0].size
-    ia, ib = su if inner_u else sv
-    deg_in, deg_out = (s.degree_u, s.degree_v) if inner_u else (s.degree_v, s.degree_u)
-    xi, wi = _gauss(_inner_points(deg_in, s.is_rational))
-    c_in, c_out = (0, 1) if inner_u else (1, 0)
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(s)
     line = np.append(ia, ib[-1])  # the static pieces of every inner line
     coedges, static = [], []
     for loop, lbreaks in zip(face.loops, breaks):
@@ -280,12 +274,7 @@ def _face_flux(face, breaks, origin: Array) -> Array:
     r"""$\iint_D (S - o) \cdot (S_u \times S_v)\,du\,dv$ over the trimmed domain (as the closed
     volume of `jaxmorph.design._constraints`, same nodes; surface values by `_line_derivatives`)."""
     s = face.surface
-    su, sv = _spans(s.knots_u, s.degree_u), _spans(s.knots_v, s.degree_v)
-    inner_u = su[0].size <= sv[0].size
-    ia, ib = su if inner_u else sv
-    deg_in, deg_out = (s.degree_u, s.degree_v) if inner_u else (s.degree_v, s.degree_u)
-    xi, wi = _gauss(_inner_points(deg_in, s.is_rational))
-    c_in, c_out = (0, 1) if inner_u else (1, 0)
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(s)
     outer_in, outer_out, w_out = [], [], []
     for loop, lbreaks in zip(face.loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):

@@ -10,5 +10,5 @@ from ._retrim import JunctionPoints as JunctionPoints
 from ._retrim import Retrim as Retrim
 from ._setup import FaceRefinement as FaceRefinement
 
-__all__ = ["FaceRefinement", "G0Corrections", "G0Repair", "G0Report", "G1Repair", "JunctionPoints", "RepairError",
-           "Retrim"]
+__all__ = ["FaceRefinement", "G0Corrections", "G0Repair", "G0Report", "G1Repair", "JunctionPoints",
+           "RepairError", "Retrim"]

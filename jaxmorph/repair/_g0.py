@@ -64,7 +64,6 @@ from ._lead import Lead, refine_for_lead
 from ._setup import (
     GAMMA_MODES,
     RCOND,
-    FaceRefinement,
     build_problem,
     check_like_reference,
     junction_edges,
@@ -350,8 +349,9 @@ class _Bucket(eqx.Module):
         self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems]))
         self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems]))
         self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems]))
-        self.s_mask = jnp.asarray(np.stack([_pad(_distinct(np.asarray(sf.control_points).reshape(-1, 3)[p.gamma]),
-                                                 (nG,)) for sf, p in zip(surfaces, problems)]))
+        self.s_mask = jnp.asarray(np.stack([
+            _pad(_distinct(np.asarray(sf.control_points).reshape(-1, 3)[p.gamma]), (nG,))
+            for sf, p in zip(surfaces, problems)]))
         self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems]))
         self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems]))
         # the linear part as dense matrices: dG = G dP + H dQ[q_idx] (see _repair_face)
@@ -828,10 +828,10 @@ class G0Repair(eqx.Module):
             if flipped.any():
                 out.append(f"G0Repair: face {f} folds over: its normal reverses at {int(flipped.sum())} of "
                            f"{int(live.sum())} points along its edges (first at (u, v) = "
-                           f"{tuple(round(float(x), 6) for x in uv[np.argmax(flipped)])}): the surface turns over "
-                           "at its boundary, where the wire can cross itself (OCC's checker accepts small "
-                           "folds).  Morph less at once, or try the other gamma or more refinement "
-                           "(max_rounds=)")
+                           f"{tuple(round(float(x), 6) for x in uv[np.argmax(flipped)])}): the surface "
+                           "turns over at its boundary, where the wire can cross itself (OCC's checker "
+                           "accepts small folds).  Morph less at once, or try the other gamma or more "
+                           "refinement (max_rounds=)")
         return out
 
     def test_point_gaps(self, brep: BRep) -> Float[Array, " f"]:
@@ -955,8 +955,8 @@ def _trial_morph(brep: BRep, faces, field) -> BRep:
 
 def _trial(repair: G0Repair, deformable, move: float) -> tuple[float, float]:
     """``(gap, correction)`` of ``repair`` on the trial morph: its largest G0 gap on the repaired
-    edges (those between deformable faces) beyond the reference's own (fraction of the diagonal) and its largest correction over
-    the morph's largest move."""
+    edges (those between deformable faces) beyond the reference's own (fraction of the diagonal) and
+    its largest correction over the morph's largest move."""
     if not repair.faces:
         return 0.0, 0.0
     own = {e.edge: e.g0 for e in continuity(repair.reference).edges}
