@@ -205,9 +205,10 @@ def test_gradient_is_the_transposed_jacobian_product(model):
     # reverse and forward mode take different round-off paths (the transposed solves of the G0
     # repair and the re-trimming's implicit derivatives): measured against the magnitude of the
     # summed terms, as for the volume nodes below (wing_body: 7.6e-14 absolute, 1.4e-12 of the
-    # largest entry of J^T g)
+    # largest entry of J^T g; the wing, whose default G0 repair is now gamma="weighted" (auto's pick),
+    # 2.2e-12 of the summed terms: its pseudo-inverse keeps smaller singular values)
     scale = np.einsum("nd,ndk->k", np.abs(g), np.abs(J)).max()
-    assert np.abs(got - expected).max() <= 1e-12 * scale
+    assert np.abs(got - expected).max() <= 1e-11 * scale
     # several functions at once
     many = np.asarray(model.param.gradient(model.b, np.stack([g, -2.0 * g])))
     assert many.shape == (2, model.param.size)
@@ -361,7 +362,9 @@ def test_repair_and_retrim_are_applied():
     p = wing.param
     assert p.g0 is not None and p.retrim is None and not p.g0.junction_edges
     morphed = jm.morph_brep(p.reference, p.design.morph, p.design.displacements(wing.b))
-    assert jm.continuity(morphed).max_g0_relative > 1e-5  # the morph opens the tip cap
+    # the morph opens the tip cap (4.9e-6 of the diagonal: "weighted", the default's pick here, refines
+    # the cap to 4 x 264 control points, which follow the morph closer before any repair)
+    assert jm.continuity(morphed).max_g0_relative > 1e-6
     assert jm.continuity(p.brep(wing.b)).max_g0_relative <= 1e-7
     wb = _MODELS.get("wing_body") or _BUILDERS["wing_body"]()
     _MODELS["wing_body"] = wb

@@ -54,9 +54,9 @@ def _main_face(brep, faces) -> int:
 
 def _points(surface, u, v) -> np.ndarray:
     """Points of a surface at (u, v), on the host (NumPy): the picture compiles nothing."""
-    from ..nurbs import surface_derivatives_numpy
+    from ..io import surface_points
 
-    return surface_derivatives_numpy(surface, u, v, order=0)[:, 0, 0]
+    return surface_points(surface, u, v)
 
 
 def _section(surface, y: float, n: int = 241) -> np.ndarray:

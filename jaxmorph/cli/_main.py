@@ -105,7 +105,7 @@ def face_boxes(brep, n: int = 17):
     """
     import numpy as np
 
-    from ..nurbs import curve_derivatives_numpy, surface_derivatives_numpy
+    from ..io import curve_points, surface_points
 
     boxes = []
     for face in brep.faces:
@@ -115,10 +115,10 @@ def face_boxes(brep, n: int = 17):
             for co in loop.coedges:
                 edge = brep.edges[co.edge]
                 t = np.linspace(edge.range[0], edge.range[1], 2 * n)
-                uv = curve_derivatives_numpy(co.pcurve, t, 0)[:, 0, :]
+                uv = curve_points(co.pcurve, t)
                 ring.append(uv[::-1] if co.reversed else uv)
                 if edge.curve is not None:
-                    pts.append(curve_derivatives_numpy(edge.curve, t, 0)[:, 0, :])
+                    pts.append(curve_points(edge.curve, t))
             if ring:
                 polygons.append(np.concatenate(ring))
         s = face.surface
@@ -133,7 +133,7 @@ def face_boxes(brep, n: int = 17):
         for poly in polygons:
             inside ^= _in_polygon(uu, vv, poly)
         if inside.any():
-            pts.append(surface_derivatives_numpy(s, uu[inside], vv[inside], 0)[:, 0, 0, :])
+            pts.append(surface_points(s, uu[inside], vv[inside]))
         if not pts:
             pts.append(np.asarray(s.control_points).reshape(-1, 3))
         pts = np.concatenate(pts)

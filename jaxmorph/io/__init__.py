@@ -21,6 +21,8 @@ from ._occ_nurbs import curve_from_occ as curve_from_occ
 from ._occ_nurbs import curve_to_occ as curve_to_occ
 from ._occ_nurbs import surface_from_occ as surface_from_occ
 from ._occ_nurbs import surface_to_occ as surface_to_occ
+from ._sample import curve_points as curve_points
+from ._sample import surface_points as surface_points
 from ._sensitivity import read_sensitivity as read_sensitivity
 from ._sensitivity import read_su2_sensitivity as read_su2_sensitivity
 from ._sensitivity import wall_normals as wall_normals
