@@ -529,6 +529,26 @@ def volume_breakpoints(brep: BRep) -> tuple[tuple[tuple[tuple[float, ...], ...],
     return tuple(out)
 
 
+def _default_breaks(brep: BRep):
+    """`volume_breakpoints` of ``brep``, or no breaks (with a warning) where its p-curves are traced."""
+    try:
+        return volume_breakpoints(brep)
+    except ValueError:
+        warnings.warn(
+            "volume: the p-curves are traced, so the quadrature is not split where they cross "
+            "knot lines; pass breaks=volume_breakpoints(reference) for exact quadrature",
+            stacklevel=3,
+        )
+        return tuple(tuple(tuple(() for _ in loop.coedges) for loop in f.loops) for f in brep.faces)
+
+
+def _coedge_breaks(pc, cbreaks) -> np.ndarray:
+    """A p-curve's quadrature breaks: its knots and the given crossings inside its domain."""
+    ka, kb = _spans(pc.knots, pc.degree)
+    lo, hi = pc.domain
+    return np.unique(np.concatenate([ka, kb, [b for b in cbreaks if lo < b < hi]]))
+
+
 def _inner_layout(s):
     """How a face's flux integral runs: inside along the direction with fewer knot spans.
     ``(inner_u, span starts, span ends, inner degree, outer degree, Gauss nodes, weights, inner
@@ -564,9 +584,7 @@ def _face_flux(face, breaks, origin: Array, subdivide: int) -> Array:
     for loop, lbreaks in zip(face.loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):
             pc = co.pcurve
-            ka, kb = _spans(pc.knots, pc.degree)
-            lo, hi = pc.domain
-            brk = np.unique(np.concatenate([ka, kb, [b for b in cbreaks if lo < b < hi]]))
+            brk = _coedge_breaks(pc, cbreaks)
             if subdivide > 1:
                 f = np.linspace(0.0, 1.0, subdivide + 1)[:-1]
                 brk = np.append((brk[:-1, None] + np.diff(brk)[:, None] * f).ravel(), brk[-1])
@@ -663,15 +681,7 @@ def volume(
     if not isinstance(subdivide, (int, np.integer)) or subdivide < 1:
         raise ValueError(f"subdivide must be a positive int, got {subdivide!r}")
     if breaks is None:
-        try:
-            breaks = volume_breakpoints(brep)
-        except ValueError:
-            warnings.warn(
-                "volume: the p-curves are traced, so the quadrature is not split where they cross "
-                "knot lines; pass breaks=volume_breakpoints(reference) for exact quadrature",
-                stacklevel=2,
-            )
-            breaks = tuple(tuple(tuple(() for _ in loop.coedges) for loop in f.loops) for f in brep.faces)
+        breaks = _default_breaks(brep)
     if len(breaks) != len(brep.faces) or any(
         len(b) != len(f.loops) or any(len(bl) != len(lp.coedges) for bl, lp in zip(b, f.loops))
         for b, f in zip(breaks, brep.faces)

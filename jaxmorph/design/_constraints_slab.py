@@ -28,7 +28,6 @@ polynomial (non-rational faces), so the quadrature is exact there.
 from __future__ import annotations
 
 import functools
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -40,15 +39,15 @@ from ..brep import BRep
 from ..nurbs import basis_derivatives
 from ._constraints import (
     _basis_ders_np,
+    _coedge_breaks,
     _curve_d1,
+    _default_breaks,
     _dot,
     _HostCurve,
     _HostSurface,
     _inner_layout,
     _outer_points,
     _segment_nodes,
-    _spans,
-    volume_breakpoints,
 )
 from ._constraints import volume as _closed_volume
 from ._constraints_rows import _curve_rows, _from_rows, _rows_np, _rows_shapes
@@ -140,9 +139,7 @@ def _face_slabs(face, breaks, axis: np.ndarray, stations: np.ndarray) -> Array:
     for loop, lbreaks in zip(face.loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):
             pc = co.pcurve
-            ka, kb = _spans(pc.knots, pc.degree)
-            lo, hi = pc.domain
-            brk = np.unique(np.concatenate([ka, kb, [b for b in cbreaks if lo < b < hi]]))
+            brk = _coedge_breaks(pc, cbreaks)
             n = _outer_points(deg_in, deg_out, pc.degree, s.is_rational or pc.is_rational)
             coedges.append(co)
             static.append((brk, n, (brk.size - 1 + stations.size * _OUTER_CROSSINGS) * n))
@@ -279,9 +276,7 @@ def _face_flux(face, breaks, origin: Array) -> Array:
     for loop, lbreaks in zip(face.loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):
             pc = co.pcurve
-            ka, kb = _spans(pc.knots, pc.degree)
-            lo, hi = pc.domain
-            brk = np.unique(np.concatenate([ka, kb, [b for b in cbreaks if lo < b < hi]]))
+            brk = _coedge_breaks(pc, cbreaks)
             n = _outer_points(deg_in, deg_out, pc.degree, s.is_rational or pc.is_rational)
             t, w = _segment_nodes(brk, n)
             uv, duv = _curve_d1(pc, t)
@@ -395,15 +390,7 @@ def volume(
     if check_closed:
         _check_closed(brep)
     if breaks is None:
-        try:
-            breaks = volume_breakpoints(brep)
-        except ValueError:
-            warnings.warn(
-                "volume: the p-curves are traced, so the quadrature is not split where they cross "
-                "knot lines; pass breaks=volume_breakpoints(reference) for exact quadrature",
-                stacklevel=2,
-            )
-            breaks = tuple(tuple(tuple(() for _ in loop.coedges) for loop in f.loops) for f in brep.faces)
+        breaks = _default_breaks(brep)
     if len(breaks) != len(brep.faces):
         raise ValueError("breaks do not match the faces of brep")
     total = jnp.zeros(c.size - 1)
