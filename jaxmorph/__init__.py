@@ -20,6 +20,7 @@ from .design import Dof as Dof  # noqa: E402
 from .design import Parameterization as Parameterization  # noqa: E402
 from .design import check_gradient as check_gradient  # noqa: E402
 from .grid import ProjectedGrid as ProjectedGrid  # noqa: E402
+from .grid import StaleCacheError as StaleCacheError  # noqa: E402
 from .grid import project_surface_grid as project_surface_grid  # noqa: E402
 from .morph import MorphStep as MorphStep  # noqa: E402
 from .morph import MultiStepMorph as MultiStepMorph  # noqa: E402
@@ -52,6 +53,7 @@ __all__ = [
     "ProjectedGrid",
     "RBFInterpolator",
     "Retrim",
+    "StaleCacheError",
     "VolumeDeformer",
     "__version__",
     "check_gradient",

@@ -18,7 +18,7 @@ from OCP.Geom2dAPI import Geom2dAPI_ProjectPointOnCurve
 from OCP.gp import gp_Pnt2d
 
 import jaxmorph as jm
-from jaxmorph.grid import ProjectedCurveGrid, ProjectionError, project_curve_grid
+from jaxmorph.grid import ProjectedCurveGrid, ProjectionError, StaleCacheError, project_curve_grid
 from jaxmorph.io import curve_to_occ, read_surface_grid
 from jaxmorph.nurbs import NurbsCurve, fit_curve
 
@@ -202,3 +202,7 @@ def test_cache_round_trip_and_refusal(airfoil, marker, projected, tmp_path):
         ProjectedCurveGrid.load(path, curves, marker.points + 1e-9)
     with pytest.raises(ValueError, match="stale or foreign.*another set of curves"):
         ProjectedCurveGrid.load(path, _morphed(curves, jnp.asarray(B)), marker.points)
+    # the refusal has its own class (the CLI tells a stale cache from other errors by it)
+    with pytest.raises(StaleCacheError) as info:
+        ProjectedCurveGrid.load(path, curves, marker.points + 1e-9)
+    assert info.value.path == path and any("other nodes" in p for p in info.value.problems)

@@ -28,9 +28,7 @@ import json
 import sys
 import time
 
-from jaxmorph.cli._case import load_case
-from jaxmorph.cli._demo import bundled_case, draw
-from jaxmorph.cli._run import run_morph
+from jaxmorph.cli import bundled_case, draw, load_case, run_morph
 
 
 def main(argv=None) -> int:

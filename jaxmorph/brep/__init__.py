@@ -13,6 +13,7 @@ from ._topology import Face as Face
 from ._topology import Loop as Loop
 from ._topology import Shell as Shell
 from ._topology import Solid as Solid
+from ._topology import SourceShape as SourceShape
 
 __all__ = [
     "BRep",
@@ -25,6 +26,7 @@ __all__ = [
     "Loop",
     "Shell",
     "Solid",
+    "SourceShape",
     "continuity",
     "edge_test_parameters",
     "select_faces",

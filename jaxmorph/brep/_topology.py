@@ -38,7 +38,7 @@ from jaxtyping import Array, Float
 
 from ..nurbs import NurbsCurve, NurbsSurface
 
-__all__ = ["BRep", "Coedge", "CoedgeRef", "Edge", "Face", "Loop", "Shell", "Solid"]
+__all__ = ["BRep", "Coedge", "CoedgeRef", "Edge", "Face", "Loop", "Shell", "Solid", "SourceShape"]
 
 
 class CoedgeRef(NamedTuple):
@@ -150,11 +150,12 @@ class Solid(NamedTuple):
     shells: tuple[int, ...]
 
 
-class _SourceShape:
-    """Identity-compared holder of the OCC shape a BRep was read from.
+class SourceShape:
+    """Identity-compared holder of the OCC shape a BRep was read from (``BRep.source``).
 
     Kept as static data so `write_step` can update the original topology in
-    place; comparing by identity keeps jit caching cheap and correct.
+    place; comparing by identity keeps jit caching cheap and correct.  This
+    package never looks inside ``shape``: `jaxmorph.io` makes and reads it.
     """
 
     __slots__ = ("shape",)
@@ -163,7 +164,7 @@ class _SourceShape:
         self.shape = shape
 
     def __eq__(self, other):
-        return isinstance(other, _SourceShape) and other.shape is self.shape
+        return isinstance(other, SourceShape) and other.shape is self.shape
 
     def __hash__(self):
         return id(self.shape)
@@ -195,7 +196,7 @@ class BRep(eqx.Module):
     free_faces: tuple[int, ...] = eqx.field(static=True, default=())
     unit: str = eqx.field(static=True, default="mm")
     name: str = eqx.field(static=True, default="")
-    source: _SourceShape | None = eqx.field(static=True, default=None)
+    source: SourceShape | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         _check_topology(self)

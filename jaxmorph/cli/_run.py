@@ -153,11 +153,9 @@ def _build(case: Case, grids: Grids | None, cache: bool):
         return jm.Parameterization(case.brep, space, deformable=list(case.deformable),
                                    repair=None if case.repair == "none" else case.repair,
                                    retrim=list(case.fixed) or None, **kwargs)
-    except ValueError as exc:
-        if "stale" in str(exc):
-            raise ValueError(f"{exc} To project again and replace it: `jaxmorph project {case.path} "
-                             "--force`.") from None
-        raise
+    except jm.StaleCacheError as exc:
+        raise jm.StaleCacheError(f"{exc} To project again and replace it: `jaxmorph project {case.path} "
+                              "--force`.", exc.path, exc.problems) from None
 
 
 # ----------------------------------------------------------------------------- progress
@@ -523,6 +521,8 @@ def run_project(case: Case, *, force: bool = False, progress: bool = True) -> di
     other nodes or settings) is refused unless ``force``, which projects
     again and replaces it.
     """
+    import jaxmorph as jm
+
     if case.cache is None:
         raise case.error("grid", "missing: `project` needs a [grid] with a surface grid")
     _check_output_dir(case)
@@ -533,8 +533,8 @@ def run_project(case: Case, *, force: bool = False, progress: bool = True) -> di
         with stage("setup_s", "setting up and projecting"):
             try:
                 param = build(case, grids)
-            except ValueError as exc:
-                if not (force and existed and "stale" in str(exc)):
+            except jm.StaleCacheError:
+                if not (force and existed):
                     raise
                 case.cache.unlink()
                 existed = False

@@ -3,7 +3,7 @@
 A cache holds a format tag, the SHA-256 of the B-Rep (every geometry array
 and the static topology) and of the node array, the projection settings and
 the projection itself.  Loading checks all of them and refuses, with a
-ValueError naming the file and what differs, a cache written for another
+`StaleCacheError` (a ValueError) naming the file and what differs, a cache written for another
 model, other nodes, other settings or by something else.  Files are written
 to a temporary name in the same folder and renamed (atomic on POSIX).
 """
@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from ..brep import BRep
+from ._errors import StaleCacheError
 
-__all__ = ["brep_hash", "cache_exists", "curves_hash", "load_curve_grid", "load_grid", "nodes_hash",
+__all__ = ["brep_hash", "cache_exists", "curve_grid_fields", "curves_hash", "grid_fields", "nodes_hash",
            "save_curve_grid", "save_grid"]
 
 FORMAT = "jaxmorph.ProjectedGrid"
@@ -137,8 +138,8 @@ def _check(path, meta: dict, geometry: str, what: str, count_there, count_here, 
             problems.append("its settings differ: " + ", ".join(
                 f"{k} {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
     if problems:
-        raise ValueError(f"cache {path} is stale or foreign: " + "; ".join(problems)
-                         + ". Delete it (or pass another cache path) to project again.")
+        raise StaleCacheError(f"cache {path} is stale or foreign: " + "; ".join(problems)
+                              + ". Delete it (or pass another cache path) to project again.", path, problems)
 
 
 def save_grid(grid, path) -> Path:
@@ -148,14 +149,13 @@ def save_grid(grid, path) -> Path:
     return _write(path, meta, {k: getattr(grid, k) for k in _ARRAYS})
 
 
-def load_grid(path, brep: BRep, nodes: np.ndarray, settings: dict | None):
-    """Load a cache and check it against the B-Rep, the nodes and (if given) the settings."""
-    from ._projected import ProjectedGrid
-
+def grid_fields(path, brep: BRep, nodes: np.ndarray, settings: dict | None) -> dict:
+    """A `ProjectedGrid` cache's arrays and settings (its constructor's keywords), checked against
+    the B-Rep, the nodes and (if given) the settings (`StaleCacheError` otherwise)."""
     meta, arrays = _read(path, FORMAT, _ARRAYS)
     _check(path, meta, brep_hash(brep), "B-Rep", f"{meta.get('n_faces')} faces", f"{len(brep.faces)} faces",
            nodes, settings)
-    return ProjectedGrid(brep, nodes, **arrays, **meta["settings"])
+    return {**arrays, **meta["settings"]}
 
 
 def save_curve_grid(grid, path) -> Path:
@@ -165,10 +165,9 @@ def save_curve_grid(grid, path) -> Path:
     return _write(path, meta, {k: getattr(grid, k) for k in _CURVE_ARRAYS})
 
 
-def load_curve_grid(path, curves, nodes: np.ndarray, settings: dict | None):
-    from ._curves2d import ProjectedCurveGrid
-
+def curve_grid_fields(path, curves, nodes: np.ndarray, settings: dict | None) -> dict:
+    """A `ProjectedCurveGrid` cache's constructor keywords, checked as in `grid_fields`."""
     meta, arrays = _read(path, CURVE_FORMAT, _CURVE_ARRAYS)
     _check(path, meta, curves_hash(curves), "set of curves", f"{meta.get('n_curves')} curves",
            f"{len(curves)} curves", nodes, settings)
-    return ProjectedCurveGrid(curves, nodes, **arrays, **meta["settings"])
+    return {**arrays, **meta["settings"]}

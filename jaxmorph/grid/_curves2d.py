@@ -26,6 +26,8 @@ from jaxtyping import Array, Float
 from scipy.spatial import cKDTree
 
 from ..nurbs import NurbsCurve
+from ._cache import cache_exists, curve_grid_fields, save_curve_grid
+from ._errors import ProjectionError
 from ._rows import apply_rows, curve_derivatives_numpy, curve_points_numpy, curve_rows
 from ._trim import curve_samples
 
@@ -154,15 +156,12 @@ class ProjectedCurveGrid:
         return total / jnp.asarray(self.n_curves, dtype=jnp.float64)[:, None]
 
     def save(self, path) -> None:
-        from ._cache import save_curve_grid
-
         save_curve_grid(self, path)
 
     @classmethod
     def load(cls, path, curves, nodes) -> ProjectedCurveGrid:
-        from ._cache import load_curve_grid
-
-        return load_curve_grid(path, _check_curves(curves), np.asarray(nodes, dtype=np.float64), None)
+        curves, nodes = _check_curves(curves), np.asarray(nodes, dtype=np.float64)
+        return cls(curves, nodes, **curve_grid_fields(path, curves, nodes, None))
 
 
 def project_curve_grid(curves: Sequence[NurbsCurve], nodes, *, tolerance: float = 1e-9,
@@ -196,10 +195,8 @@ def project_curve_grid(curves: Sequence[NurbsCurve], nodes, *, tolerance: float 
         raise ValueError(f"on_error must be 'raise' or 'warn', got {on_error!r}")
     settings = dict(tolerance=float(tolerance), joint_tolerance=float(joint_tolerance))
     if cache is not None:
-        from ._cache import cache_exists, load_curve_grid, save_curve_grid
-
         if cache_exists(cache):
-            grid = load_curve_grid(cache, curves, nodes, settings)
+            grid = ProjectedCurveGrid(curves, nodes, **curve_grid_fields(cache, curves, nodes, settings))
             _report(grid, on_error)
             return grid
     diag = _diagonal(curves)
@@ -252,7 +249,5 @@ def _report(grid: ProjectedCurveGrid, on_error: str) -> None:
     msg = (f"project_curve_grid: {bad.size} of {grid.n_nodes} nodes are farther than tolerance "
            f"{grid.tolerance:g} of the curves' diagonal from them: nodes {shown}{more}")
     if on_error == "raise":
-        from ._project import ProjectionError
-
         raise ProjectionError(msg, bad)
     warnings.warn(msg, stacklevel=3)

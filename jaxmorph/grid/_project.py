@@ -40,7 +40,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..brep import BRep
+from ._cache import cache_exists, grid_fields, save_grid
 from ._coincident import COINCIDENT, coincident_groups, faces_size
+from ._errors import ProjectionError, ProjectionWarning
 from ._newton import face_geometries, invert_points
 from ._projected import ProjectedGrid
 from ._rows import curve_points_numpy, surface_points_numpy
@@ -54,19 +56,6 @@ _RESTARTS = 3
 
 #: Default `joint_tolerance`: a node this close to an edge (relative to the grid's size) is on it.
 _JOINT_BAND = 1e-5
-
-
-class ProjectionError(ValueError):
-    """Nodes that could not be projected within tolerance; ``nodes`` lists them."""
-
-    def __init__(self, message: str, nodes: np.ndarray):
-        super().__init__(message)
-        self.nodes = nodes
-
-
-class ProjectionWarning(UserWarning):
-    """Nodes accepted although off the B-Rep by more than their tolerance (or, with
-    ``on_error="warn"``, by more than 10 times it)."""
 
 
 def _face_samples(surface, target: int = 8192, cap: int = 1024):
@@ -294,17 +283,13 @@ def project_surface_grid(
                     joint_tolerance=None if joint_tolerance is None else float(joint_tolerance),
                     joint_support=float(joint_support), adapt_points=int(adapt_points))
     if cache is not None:
-        from ._cache import cache_exists, load_grid
-
         if cache_exists(cache):
-            grid = load_grid(cache, brep, nodes, settings)
+            grid = ProjectedGrid(brep, nodes, **grid_fields(cache, brep, nodes, settings))
             _report(grid, on_error)
             return grid
 
     grid = _project(brep, nodes, settings, max_iterations, progress)
     if cache is not None:
-        from ._cache import save_grid
-
         save_grid(grid, cache)
     _report(grid, on_error)
     return grid

@@ -12,6 +12,7 @@ from scipy.spatial import cKDTree
 
 from ..brep import BRep
 from ._adapt import Sparse, adapt_face, face_plan, wendland_matrix
+from ._cache import grid_fields, save_grid
 from ._coincident import COINCIDENT, coincident_groups, faces_size
 from ._rows import apply_rows, surface_points_numpy, surface_rows
 
@@ -426,13 +427,10 @@ class ProjectedGrid:
 
     def save(self, path) -> None:
         """Write the projection to a ``.npz`` file (atomically), keyed by content hashes."""
-        from ._cache import save_grid
-
         save_grid(self, path)
 
     @classmethod
     def load(cls, path, brep: BRep, nodes) -> ProjectedGrid:
         """Read a projection saved for this B-Rep and these nodes (ValueError otherwise)."""
-        from ._cache import load_grid
-
-        return load_grid(path, brep, np.asarray(nodes, dtype=np.float64), None)
+        nodes = np.asarray(nodes, dtype=np.float64)
+        return cls(brep, nodes, **grid_fields(path, brep, nodes, None))

@@ -111,8 +111,7 @@ from OCP.TopoDS import (
 )
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
 
-from ..brep import BRep, Coedge, CoedgeRef, Edge, Face, Loop, Shell, Solid
-from ..brep._topology import _SourceShape
+from ..brep import BRep, Coedge, CoedgeRef, Edge, Face, Loop, Shell, Solid, SourceShape
 from ..nurbs import NurbsCurve
 from ._occ_nurbs import curve_from_occ, curve_to_occ, surface_from_occ, surface_to_occ
 
@@ -480,7 +479,7 @@ def _brep_from_occ(shape, unit: str, name: str, stacklevel: int, tags_of=None) -
         free_faces=free,
         unit=unit,
         name=name,
-        source=_SourceShape(converted),
+        source=SourceShape(converted),
     )
 
 
