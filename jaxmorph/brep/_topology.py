@@ -33,6 +33,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -105,6 +106,18 @@ class Face(eqx.Module):
     def is_trimmed(self) -> bool:
         """True unless the face is bounded by its parametric rectangle alone."""
         return _is_trimmed(self)
+
+    def __repr__(self) -> str:
+        """One line (equinox would print every control point): degrees, net, loops, name."""
+        s = self.surface
+        nu, nv = s.control_points.shape[:2]
+        parts = [f"degree {s.degree_u}x{s.degree_v}", f"{nu}x{nv} control points",
+                 f"{len(self.loops)} loop{'s' if len(self.loops) != 1 else ''}"]
+        if s.is_rational:
+            parts.append("rational")
+        if self.name:
+            parts.append(repr(self.name))
+        return "Face(" + ", ".join(parts) + ")"
 
 
 class Edge(eqx.Module):
@@ -200,6 +213,20 @@ class BRep(eqx.Module):
 
     def __check_init__(self):
         _check_topology(self)
+
+    def __repr__(self) -> str:
+        """One line, like the head of ``jaxmorph info`` (equinox would print every array)."""
+        c = self.counts
+        parts = [f"{c['faces']} faces", f"{c['edges']} edges", f"{c['vertices']} vertices"]
+        if c["solids"]:
+            parts.append(f"{c['solids']} solid{'s' if c['solids'] != 1 else ''}")
+        parts.append(f"unit {self.unit}")
+        points = [f.surface.control_points for f in self.faces]
+        if points and not any(isinstance(p, jax.core.Tracer) for p in points):
+            parts.append(f"diagonal {float(self.diagonal()):.4g} {self.unit}")
+        return f"BRep({self.name or '(in memory)'}: " + ", ".join(parts) + ")"
+
+    __str__ = __repr__
 
     # -- counts and lookups -------------------------------------------------
 

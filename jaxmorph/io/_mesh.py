@@ -171,6 +171,17 @@ class Mesh:
         """Number of coordinates per point (2 or 3)."""
         return self.points.shape[1]
 
+    def __repr__(self) -> str:
+        """One line (the dataclass's would print every array): nodes, cells by type, markers."""
+        cells = ", ".join(f"{n} {t}" for t, n in self.element_counts().items()) or "no cells"
+        parts = [f"{self.points.shape[0]} nodes in {self.dim}-D", cells,
+                 f"markers {sorted(self.markers)}"]
+        if self.zones:
+            parts.append(f"{len(self.zones)} zones")
+        if self.source:
+            parts.append(f"from {self.source}")
+        return "Mesh(" + ", ".join(parts) + ")"
+
     def element_counts(self) -> dict[str, int]:
         """Number of domain cells per type."""
         return {t: int(c.shape[0]) for t, c in self.cells.items()}

@@ -72,6 +72,17 @@ class SurfaceGrid(NamedTuple):
     def n_nodes(self) -> int:
         return int(self.points.shape[0])
 
+    def __repr__(self) -> str:
+        """One line (a NamedTuple would print every array): nodes, cells by type, markers."""
+        cells = ", ".join(f"{len(c)} {t}" for t, c in self.cells.items()) or "no cells"
+        parts = [f"{self.n_nodes} nodes in {self.points.shape[1]}-D", cells,
+                 f"markers {sorted(self.markers)}"]
+        if self.zones:
+            parts.append(f"{len(self.zones)} zones")
+        if self.source:
+            parts.append(f"from {self.source}")
+        return "SurfaceGrid(" + ", ".join(parts) + ")"
+
 
 def _check_file(path) -> Path:
     path = Path(path)

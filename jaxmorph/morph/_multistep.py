@@ -87,6 +87,15 @@ class MorphStep(eqx.Module):
     def n_handles(self) -> int:
         return int(self.handles.shape[0])
 
+    def __repr__(self) -> str:
+        """One line (equinox would print the handle arrays)."""
+        parts = [f"{self.n_handles} handles in {self.dimension}-D", self.kernel]
+        if needs_sigma(self.kernel) and not isinstance(self.sigma, jax.core.Tracer):
+            parts.append(f"sigma {float(self.sigma):.4g}")
+        if self.fixed.shape[0]:
+            parts.append(f"{int(self.fixed.shape[0])} fixed")
+        return "MorphStep(" + ", ".join(parts) + ")"
+
     @property
     def dimension(self) -> int:
         return int(self.handles.shape[1])
@@ -154,6 +163,11 @@ class MultiStepMorph(eqx.Module):
     @property
     def n_handles(self) -> tuple[int, ...]:
         return tuple(s.n_handles for s in self.steps)
+
+    def __repr__(self) -> str:
+        """One line: the steps' handles and kernels."""
+        steps = "; ".join(repr(s)[len("MorphStep("):-1] for s in self.steps)
+        return f"MultiStepMorph({len(self.steps)} step{'s' if len(self.steps) != 1 else ''}: {steps})"
 
     def _check(self, points: Array, displacements) -> list[Array]:
         if points.ndim != 2 or points.shape[1] != self.dimension:
