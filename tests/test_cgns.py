@@ -237,7 +237,7 @@ def test_projection_and_update_through_a_cgns_grid(two_zones, tmp_path):
     left, right = (x[grid.zones[z].nodes].reshape(NJ, NI, 3) for z in ("left", "right"))
     np.testing.assert_array_equal(left[:, -1], right[:, 0])  # to 0, not to a tolerance
     # written back into a copy of the CGNS file, in its layout
-    out = write_surface_grid(tmp_path / "morphed.cgns", x, grid.cells, like=grid)
+    out = write_surface_grid((x, grid.cells), tmp_path / "morphed.cgns", like=grid)
     assert out.read_bytes()[:8] == b"\x89HDF\r\n\x1a\n"
     back = read_mesh(out)
     np.testing.assert_array_equal(back.points, x)
@@ -309,8 +309,8 @@ def test_cgns_output_needs_a_cgns_layout(tmp_path):
     pts = np.zeros((3, 3))
     with pytest.raises(ValueError, match=r"y\.cgns: CGNS is written over the layout .*like=.*"
                                          r"write \.vtu instead"):
-        write_surface_grid(tmp_path / "y.cgns", pts, {"triangle": np.array([[0, 1, 2]])})
+        write_surface_grid((pts, {"triangle": np.array([[0, 1, 2]])}), tmp_path / "y.cgns")
     grid = read_surface_grid(DATA / "mesh_wedge_inv.cgns", marker="lower")
     with pytest.raises(ValueError, match="points must have the shape of like.points"):
-        write_surface_grid(tmp_path / "y.cgns", pts, {}, like=grid)
+        write_surface_grid((pts, {}), tmp_path / "y.cgns", like=grid)
     assert list(tmp_path.iterdir()) == []  # nothing left behind

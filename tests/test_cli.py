@@ -416,7 +416,7 @@ def test_gradient_is_the_transposed_jacobian_product(small, demo_run, tmp_path, 
     nodes = read_mesh(small / "surface.vtu").points
     g = np.random.default_rng(3).normal(size=nodes.shape)
     sens = tmp_path / "dFdx.csv"
-    write_sensitivity(sens, nodes, g)
+    write_sensitivity((nodes, g), sens)
     out = tmp_path / "dFdb.csv"
     assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(sens), "--out", str(out),
                  "--quiet"]) == 0
@@ -435,7 +435,7 @@ def test_gradient_is_the_transposed_jacobian_product(small, demo_run, tmp_path, 
     np.testing.assert_allclose(dFdb, fd, rtol=1e-6)
     # JSON output; a .npz sensitivity with node indices; never over an input
     out_json = tmp_path / "dFdb.json"
-    write_sensitivity(tmp_path / "dFdx.npz", nodes, g, indices=np.arange(len(nodes)))
+    write_sensitivity((nodes, g), tmp_path / "dFdx.npz", indices=np.arange(len(nodes)))
     assert main(["gradient", str(small / "case.toml"), "--sensitivity", str(tmp_path / "dFdx.npz"),
                  "--out", str(out_json), "--quiet"]) == 0
     np.testing.assert_allclose(read_gradient(out_json)[1], dFdb, rtol=1e-13)

@@ -73,7 +73,7 @@ def test_face_boxes_match_occ(name):
     brep = brep_from_occ(shape.wrapped, unit="m")
     faces = TopTools_IndexedMapOfShape()
     TopExp.MapShapes_s(brep.source.shape, TopAbs_FACE, faces)
-    diagonal = float(brep.diagonal())
+    diagonal = float(brep.diagonal)
     for i, (lo, hi) in enumerate(face_boxes(brep)):
         box = Bnd_Box()
         BRepBndLib.AddOptimal_s(faces(i + 1), box, False, False)

@@ -74,7 +74,7 @@ def test_meshio_formats_round_trip(tmp_path):
         # same triangles, as coordinates
         np.testing.assert_allclose(np.sort(grid.points[grid.cells["triangle"]].reshape(-1, 9), axis=0),
                                    np.sort(pts[tri].reshape(-1, 9), axis=0), atol=1e-6)
-    out = write_surface_grid(tmp_path / "w.vtu", pts, {"triangle": tri}, {"r": np.ones(60)})
+    out = write_surface_grid((pts, {"triangle": tri}), tmp_path / "w.vtu", point_data={"r": np.ones(60)})
     np.testing.assert_array_equal(read_surface_grid(out).points, pts)
 
 

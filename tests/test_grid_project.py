@@ -75,7 +75,7 @@ def test_nodes_on_edges_and_corners_get_all_their_faces(case, grid):
 def test_feet_match_occ(case, grid):
     """OCC's projection, initialised once per face, on interior nodes: same distance and foot."""
     brep, mesh = case
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     rng = np.random.default_rng(0)
     nodes = rng.choice(np.flatnonzero(mesh.dim == 2), 300, replace=False)
     occ, surfaces = [], []

@@ -77,7 +77,7 @@ def test_domain_model_returns_the_grid_at_b0(domain):
     brep, wing, nodes = domain
     grid = project_surface_grid(brep, nodes)
     assert set(np.unique(grid.face)) <= set(wing)
-    box = float(brep.diagonal())
+    box = float(brep.diagonal)
     assert grid.size < 0.02 * box  # the wing's size, not the farfield's
     assert grid.joint.sum() > 100  # nodes on the wing's edges (skin, strip, caps)
     x = np.asarray(grid.update(brep))

@@ -97,14 +97,14 @@ def test_jacfwd_through_morph_brep_matches_finite_differences(case, grid):
     morphed = jm.morph_brep(brep, morph, [jnp.reshape(b, (3, 3))])
     single = np.flatnonzero(grid.n_faces == 1)
     d = _occ_distance(morphed, grid.face[single], np.asarray(x)[single])
-    assert d.max() <= 1e-9 * float(morphed.diagonal())
+    assert d.max() <= 1e-9 * float(morphed.diagonal)
 
 
 def test_retrimmed_face_is_adapted(case, grid, rotated):
     """The body's trimming changes: nodes stay inside its new domain, on the B-Rep, no flips."""
     brep, mesh = case
     morphed, rot, fit_error = rotated
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     print(f"\nhand-made re-trimming: p-curve fit {fit_error:.1e} from the turned edges")
     assert fit_error < 1e-5
     assert grid.changed_faces(morphed) == (0,)
@@ -187,7 +187,7 @@ def test_retrim_morph_moves_the_grid_into_the_new_domains(case, retrimmed):
     brep, mesh = case
     _, grid, _, out, x, _ = retrimmed  # x: grid.update(out), compiled with the morph
     x = np.asarray(x)
-    diag = float(out.diagonal())
+    diag = float(out.diagonal)
     assert grid.changed_faces(out) == (0, 1, 2)  # the body's hole, the skin's and strip's roots
     uv = np.asarray(grid.parameters(out))
     assert np.linalg.norm(x - mesh.nodes, axis=1).max() > 0.01

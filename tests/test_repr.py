@@ -28,7 +28,7 @@ def test_brep_prints_one_line_like_jaxmorph_info(brep):
     c = brep.counts
     text = _one_line(brep, "BRep")
     for part in (f"{c['faces']} faces", f"{c['edges']} edges", f"{c['vertices']} vertices",
-                 f"unit {brep.unit}", f"diagonal {float(brep.diagonal()):.4g}", "demo_wing.step"):
+                 f"unit {brep.unit}", f"diagonal {brep.diagonal:.4g}", "demo_wing.step"):
         assert part in text, (part, text)
     assert repr(brep.faces[0]).startswith("Face(degree ")
 

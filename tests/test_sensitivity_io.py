@@ -499,7 +499,7 @@ def test_plain_arrays_round_trip(naca, naca_sens, suffix, tmp_path):
     indices, dFdx = naca_sens
     order = np.random.default_rng(4).permutation(len(indices))
     points = naca.points[indices][order]
-    path = write_sensitivity(tmp_path / f"g{suffix}", points, dFdx[order])
+    path = write_sensitivity((points, dFdx[order]), tmp_path / f"g{suffix}")
     got, values = read_sensitivity(path, naca, "airfoil")
     np.testing.assert_array_equal(got, indices)
     np.testing.assert_array_equal(values, dFdx)
@@ -507,7 +507,7 @@ def test_plain_arrays_round_trip(naca, naca_sens, suffix, tmp_path):
         with np.load(path) as z:
             np.savez(tmp_path / "ids.npz", dFdx=z["dFdx"], indices=indices[order])
         np.testing.assert_array_equal(read_sensitivity(tmp_path / "ids.npz", naca, "airfoil")[1], dFdx)
-        write_sensitivity(tmp_path / "both.npz", points, dFdx[order], indices=indices[order])
+        write_sensitivity((points, dFdx[order]), tmp_path / "both.npz", indices=indices[order])
         np.testing.assert_array_equal(read_sensitivity(tmp_path / "both.npz", naca, "airfoil")[1], dFdx)
     if suffix == ".csv":  # three columns each on a 2-D mesh, z = 0
         z = np.zeros((len(points), 1))
@@ -624,9 +624,9 @@ def test_argument_errors(naca, tmp_path):
     with pytest.raises(TypeError, match="mesh must be a jaxmorph.io.Mesh or the path"):
         read_su2_sensitivity(NACA_ADJ, naca.points, "airfoil")
     with pytest.raises(ValueError, match="dFdx must have the shape of points"):
-        write_sensitivity(tmp_path / "g.npz", np.zeros((3, 2)), np.zeros((3, 3)))
+        write_sensitivity((np.zeros((3, 2)), np.zeros((3, 3))), tmp_path / "g.npz")
     with pytest.raises(ValueError, match="writes .npz, .npy or .csv"):
-        write_sensitivity(tmp_path / "g.vtk", np.zeros((3, 2)), np.zeros((3, 2)))
+        write_sensitivity((np.zeros((3, 2)), np.zeros((3, 2))), tmp_path / "g.vtk")
     surface_only = Mesh(naca.points, {}, {"airfoil": naca.markers["airfoil"]})
     with pytest.raises(ValueError, match="no domain cell touches it, so the wall normals cannot be oriented"):
         wall_normals(surface_only, "airfoil")

@@ -199,7 +199,7 @@ def test_import_numbering_and_conventions(originals, name):
     _, brep = originals[name]
     source = brep.source.shape
     assert brep.counts == occ_counts(source)
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     vertices = np.asarray(brep.vertices)
     surfaces = [surface_to_occ(f.surface) for f in brep.faces]
     for i, face in enumerate(brep.faces):
@@ -296,7 +296,7 @@ def test_check_step_counts_free_edges(originals, round_trips, name):
 def test_round_trip_surfaces(originals, round_trips, name):
     _, brep = originals[name]
     _, _, again = round_trips[name]
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     grids = face_grids(brep.source.shape)
     again_faces = _map(again.source.shape, TopAbs_FACE)
     worst_file = worst_jax = 0.0
@@ -319,7 +319,7 @@ def test_round_trip_edge_tolerances(originals, round_trips, name):
     assert np.all(edge_tolerances(brep_to_occ(brep)) <= np.maximum(1e-7, 1.01 * source))
     # what OCC reads back, edge by matching edge
     tol, tol_source, distance = matched_tolerances(brep.source.shape, occ_shape)
-    assert distance.max() <= 1e-9 * float(brep.diagonal())
+    assert distance.max() <= 1e-9 * float(brep.diagonal)
     # STEP holds no edge tolerances: OCC's reader measures each edge again and
     # adds its own margin (up to 10% seen on test_pipe.step's caps)
     assert np.all(tol <= np.maximum(1e-7, 1.1 * tol_source))
@@ -416,7 +416,7 @@ def test_scaled_arrays_are_what_is_written(originals, tmp_path, name):
     # points: 1.1 x the source's, face by face
     for (s0, u, v), (s1, _, _) in zip(face_grids(brep.source.shape, 5), face_grids(back, 5)):
         assert np.abs(occ_surface_d0(s1, u, v) - 1.1 * occ_surface_d0(s0, u, v)).max() <= 1e-9 * float(
-            big.diagonal())
+            big.diagonal)
     # route 2 agrees
     assert abs(volume(brep_to_occ(dataclasses.replace(big, source=None))) / volume(back) - 1) <= VOLUME_TOL
 

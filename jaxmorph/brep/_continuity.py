@@ -189,5 +189,5 @@ def continuity(brep: BRep, per_span: int = 4, n_arc: int = 24, *,
                     worst = float(np.degrees(np.arccos(cos)).max())
                     angle = worst if np.isnan(angle) else max(angle, worst)
         results.append(EdgeContinuity(index, e.faces, float(max(gaps)), angle, int(t.size)))
-    size = float(brep.diagonal()) if diagonal is None else float(diagonal)
+    size = float(brep.diagonal) if diagonal is None else float(diagonal)
     return ContinuityReport(tuple(results), size, brep.unit)

@@ -30,6 +30,7 @@ Edge
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import equinox as eqx
@@ -186,6 +187,15 @@ class SourceShape:
         return "<OCC shape>"
 
 
+class _Diagonal(float):
+    """`BRep.diagonal`'s value: a float that can still be called like the old method."""
+
+    def __call__(self) -> float:
+        warnings.warn("BRep.diagonal is a property: write brep.diagonal, not brep.diagonal() "
+                      "(the call will stop working in the next release)", DeprecationWarning, stacklevel=2)
+        return float(self)
+
+
 class BRep(eqx.Module):
     """A boundary representation made of NURBS faces and edges.
 
@@ -223,7 +233,7 @@ class BRep(eqx.Module):
         parts.append(f"unit {self.unit}")
         points = [f.surface.control_points for f in self.faces]
         if points and not any(isinstance(p, jax.core.Tracer) for p in points):
-            parts.append(f"diagonal {float(self.diagonal()):.4g} {self.unit}")
+            parts.append(f"diagonal {self.diagonal:.4g} {self.unit}")
         return f"BRep({self.name or '(in memory)'}: " + ", ".join(parts) + ")"
 
     __str__ = __repr__
@@ -258,9 +268,17 @@ class BRep(eqx.Module):
         pts = jnp.concatenate([f.surface.control_points.reshape(-1, 3) for f in self.faces])
         return pts.min(0), pts.max(0)
 
-    def diagonal(self) -> Array:
+    @property
+    def diagonal(self) -> float | Array:
+        """Diagonal of `bounding_box` (a property, as every size and diagonal in jaxmorph).
+
+        A float; a traced scalar when the BRep is traced (inside jit).  The
+        old method spelling ``brep.diagonal()`` still works for one release,
+        with a DeprecationWarning.
+        """
         lo, hi = self.bounding_box()
-        return jnp.linalg.norm(hi - lo)
+        d = jnp.linalg.norm(hi - lo)
+        return d if isinstance(d, jax.core.Tracer) else _Diagonal(d)
 
     def face_tolerances(self) -> tuple[float, ...]:
         """Per face, the CAD tolerance that bounds a point of it: the largest of the face's

@@ -544,7 +544,7 @@ def _plane_points(case: Case, plane: dict, path: str) -> np.ndarray:
         raise case.error(f"{path}.normal", "must be a non-zero vector")
     normal = normal / np.linalg.norm(normal)
     brep = case.brep
-    tol = case.get(plane, path, "tolerance", "number", 1e-9) * float(brep.diagonal())
+    tol = case.get(plane, path, "tolerance", "number", 1e-9) * float(brep.diagonal)
     pts = [np.asarray(brep.faces[f].surface.control_points).reshape(-1, 3) for f in case.deformable]
     edges = {co.edge for f in case.deformable for lp in brep.faces[f].loops for co in lp.coedges}
     pts += [np.asarray(brep.edges[e].curve.control_points) for e in sorted(edges)

@@ -85,7 +85,7 @@ def read_grids(case: Case) -> Grids | None:
         raise case.error("grid.volume_marker", f"the volume grid's wall has {wall.size} nodes, the "
                          f"surface grid {nodes.shape[0]}: they must be the same nodes")
     if volume is not None and case.surface is not None and not np.allclose(
-            nodes, volume.points[wall], rtol=0, atol=1e-9 * float(case.brep.diagonal())):
+            nodes, volume.points[wall], rtol=0, atol=1e-9 * float(case.brep.diagonal)):
         raise case.error("grid.surface", "the surface grid's nodes are not the volume grid's wall nodes "
                          "in the same order")
     return Grids(nodes, cells, ids, mesh, marker, volume, wall)
@@ -469,7 +469,7 @@ def run_morph(case: Case, *, progress: bool = True, extra=None, profile: bool = 
             written = write_grids(case, grids, param, b, nodes) if grids is not None else {}
         with stage("continuity_s", "measuring continuity"):
             raw, handles = _unrepaired(param, b)
-            size = float(case.brep.diagonal())  # every relative gap refers to the reference's size
+            size = float(case.brep.diagonal)  # every relative gap refers to the reference's size
             reports = {"reference": jm.continuity(case.brep),
                        "morphed_before_repair": jm.continuity(raw, diagonal=size),
                        "repaired": jm.continuity(morphed, diagonal=size)}
@@ -672,7 +672,7 @@ def run_check(case: Case, *, dofs=None, step=None, tolerance=None, g0_tolerance=
         with stage("gradient_check_s", "jacobian (jax.jacfwd) against central differences"):
             table = jm.check_gradient(param, case.b, step=step, dofs=dofs, output=output)
         with stage("continuity_s", "continuity of the morphed model"):
-            cont = jm.continuity(param.brep(case.b), diagonal=float(case.brep.diagonal()))
+            cont = jm.continuity(param.brep(case.b), diagonal=float(case.brep.diagonal))
     g0_ok = cont.max_g0_relative <= g0_tolerance
     grad_ok = table.max_relative_error <= tolerance
     lines = [table.table()]

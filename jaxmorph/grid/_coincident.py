@@ -46,6 +46,6 @@ def faces_size(brep: BRep, faces) -> float:
     """Diagonal of the bounding box of the control points of the given faces (a length)."""
     faces = sorted({int(f) for f in np.atleast_1d(np.asarray(faces, dtype=np.int64))})
     if not faces:
-        return float(brep.diagonal())
+        return float(brep.diagonal)
     pts = np.concatenate([np.asarray(brep.faces[f].surface.control_points).reshape(-1, 3) for f in faces])
     return float(np.linalg.norm(pts.max(0) - pts.min(0)))

@@ -211,9 +211,10 @@ def project_surface_grid(
     on_error: str = "raise",
     cache=None,
     progress=None,
-    max_iterations: int = 30,
+    max_steps: int = 30,
     joint_support: float = 3.0,
     adapt_points: int = 200,
+    max_iterations: int | None = None,
 ) -> ProjectedGrid:
     r"""Project surface-grid nodes onto a B-Rep: per node its face(s) and parameters (u, v).
 
@@ -252,8 +253,9 @@ def project_surface_grid(
         progress: None (a progress line on stderr for 50,000 nodes or more
             when stderr is a terminal), True / False, or a callable
             ``progress(done, total, stage)``.
-        max_iterations: Newton iterations per node (converged nodes stop
-            early; the batch stops when all have).
+        max_steps: Newton iterations per node (converged nodes stop early;
+            the batch stops when all have).  ``max_iterations``, its old
+            name, still works for one release (a DeprecationWarning).
         joint_support, adapt_points: settings of the update (see
             `ProjectedGrid`): the Wendland-C0 support at joints in units of
             the local node spacing, and the number of training points per
@@ -267,6 +269,11 @@ def project_surface_grid(
     Returns:
         A `ProjectedGrid`.
     """
+    if max_iterations is not None:
+        warnings.warn("project_surface_grid: max_iterations is now called max_steps (the one name for "
+                      "iteration limits in jaxmorph); the old name stops working in the next release",
+                      DeprecationWarning, stacklevel=2)
+        max_steps = max_iterations
     nodes = np.asarray(nodes, dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] != 3 or nodes.shape[0] < 1:
         raise ValueError(f"nodes must have shape (N, 3), got {nodes.shape}")
@@ -288,7 +295,7 @@ def project_surface_grid(
             _report(grid, on_error)
             return grid
 
-    grid = _project(brep, nodes, settings, max_iterations, progress)
+    grid = _project(brep, nodes, settings, max_steps, progress)
     if cache is not None:
         save_grid(grid, cache)
     _report(grid, on_error)

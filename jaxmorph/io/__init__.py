@@ -40,3 +40,12 @@ from ._surface_grid import read_plot3d as read_plot3d
 from ._surface_grid import read_su2_markers as read_su2_markers
 from ._surface_grid import read_surface_grid as read_surface_grid
 from ._surface_grid import write_surface_grid as write_surface_grid
+
+__all__ = [
+    "LENGTH_UNITS", "Mesh", "SU2Convention", "SewReport", "StepCheck", "SurfaceGrid", "Zone",
+    "atomic_output", "brep_from_occ", "brep_to_occ", "check_step", "curve_from_occ", "curve_points",
+    "curve_to_occ", "read_iges", "read_mesh", "read_plot3d", "read_sensitivity", "read_step",
+    "read_su2_config", "read_su2_markers", "read_su2_sensitivity", "read_surface_grid",
+    "su2_convention", "surface_from_occ", "surface_points", "surface_to_occ", "wall_normals",
+    "write_mesh", "write_sensitivity", "write_step", "write_surface_grid",
+]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_output", "same_file", "target_mode"]
+__all__ = ["atomic_output", "path_first", "same_file", "target_mode"]
 
 
 def same_file(a: Path, b) -> bool:
@@ -48,3 +49,17 @@ def atomic_output(path: Path, suffix: str = ".tmp") -> Iterator[str]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def path_first(writer: str, first, new: str) -> bool:
+    """Whether a writer was called in its old order, the path first (warned once per call).
+
+    Writers take what they write first and the path after it, ``writer(obj, path)``; the
+    first argument being a ``str`` or ``os.PathLike`` is unambiguous (no written object is one).
+    """
+    if not isinstance(first, (str, os.PathLike)):
+        return False
+    warnings.warn(f"{writer}(path, ...) is deprecated: write {writer}({new}) (what is written first, "
+                  "then the path); the old order stops working in the next release",
+                  DeprecationWarning, stacklevel=3)
+    return True

@@ -101,7 +101,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import atomic_output
+from ._files import atomic_output, path_first
 from ._mesh import Mesh, read_mesh
 from ._su2_convention import NORMALS, read_su2_config, su2_convention
 
@@ -803,20 +803,33 @@ def read_sensitivity(path, mesh, marker, *, tolerance: float | None = None) -> t
     return nodes, np.ascontiguousarray(values)
 
 
-def write_sensitivity(path, points, dFdx, *, indices=None) -> Path:
+def write_sensitivity(sensitivity, path, *old, indices=None) -> Path:
     """Write dF/dx at points (and node indices) as ``.npz``, ``.npy`` or ``.csv``, atomically.
 
     Args:
+        sensitivity: the ``(points, dFdx)`` pair: (n, dim) node coordinates,
+            dim 2 or 3, and the (n, dim) sensitivities there.
         path: ``.npz`` (keys ``points``, ``dFdx`` and, when given,
             ``indices``), ``.npy`` (one (n, 2 dim) array: coordinates then
             components; ``indices`` are not stored) or ``.csv`` (header
             ``x,y[,z],dFdx_x,dFdx_y[,dFdx_z]``, 17 significant digits).
-        points: (n, dim) node coordinates, dim 2 or 3.
-        dFdx: (n, dim) sensitivities.
         indices: optional (n,) mesh node numbers (``.npz`` only).
+
+    The order before this one, ``write_sensitivity(path, points, dFdx)``,
+    still works for one release (a DeprecationWarning).
 
     Returns the written path; what it writes, `read_sensitivity` reads back.
     """
+    if path_first("write_sensitivity", sensitivity, "(points, dFdx), path"):
+        if len(old) != 1:
+            raise TypeError(f"write_sensitivity(path, points, dFdx): {2 + len(old)} positional arguments")
+        sensitivity, path = (path, old[0]), sensitivity
+    elif old:
+        raise TypeError(f"write_sensitivity(sensitivity, path): {2 + len(old)} positional arguments "
+                        "(indices is a keyword)")
+    if not (isinstance(sensitivity, tuple) and len(sensitivity) == 2):
+        raise TypeError(f"sensitivity must be a (points, dFdx) pair, got {type(sensitivity).__name__}")
+    points, dFdx = sensitivity
     path = _as_path(path, "path")
     points = np.asarray(points, dtype=np.float64)
     dFdx = np.asarray(dFdx, dtype=np.float64)

@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._files import atomic_output, same_file
+from ._files import atomic_output, path_first, same_file
 from ._mesh import Zone, read_mesh
 
 __all__ = ["SurfaceGrid", "read_plot3d", "read_su2_markers", "read_surface_grid", "write_surface_grid"]
@@ -408,14 +408,16 @@ def read_surface_grid(path, marker=None, file_format: str | None = None) -> Surf
     return _meshio_grid(path, marker, file_format)
 
 
-def write_surface_grid(path, points, cells: dict[str, np.ndarray], point_data=None, *,
-                       like: SurfaceGrid | None = None, overwrite_input: bool = False) -> Path:
+def write_surface_grid(grid, path, *old, point_data=None, like: SurfaceGrid | None = None,
+                       overwrite_input: bool = False) -> Path:
     """Write nodes and cells, atomically: meshio formats by the file name (``.vtu`` for ParaView), or CGNS.
 
     Args:
+        grid: what to write: a `SurfaceGrid` (or anything with ``points``
+            and ``cells``) or a ``(points, cells)`` pair; ``points``
+            ``(N, 2)`` or ``(N, 3)`` node coordinates, ``cells`` cell type ->
+            node indices (used by the meshio formats).
         path: the file to write; its suffix picks the format.
-        points: ``(N, 2)`` or ``(N, 3)`` node coordinates.
-        cells: cell type -> node indices (meshio formats).
         point_data: optional arrays per node (meshio formats).
         like: for ``.cgns``: the `SurfaceGrid` read from a CGNS file whose
             nodes ``points`` are (same order).  The file written is a copy of
@@ -425,9 +427,23 @@ def write_surface_grid(path, points, cells: dict[str, np.ndarray], point_data=No
             it (write ``.vtu`` instead).
         overwrite_input: allow writing over ``like.source``.
 
+    The order before this one, ``write_surface_grid(path, points, cells,
+    point_data=None)``, still works for one release (a DeprecationWarning).
+
     Returns the written path.  On any failure no file is left and an existing
     file at ``path`` is unchanged.
     """
+    if path_first("write_surface_grid", grid, "(points, cells), path"):
+        if len(old) > 2:
+            raise TypeError(f"write_surface_grid(path, points, cells, point_data): "
+                            f"{2 + len(old)} positional arguments")
+        grid, path = (path, old[0] if old else {}), grid
+        if len(old) == 2:
+            point_data = old[1]
+    elif old:
+        raise TypeError(f"write_surface_grid(grid, path): {2 + len(old)} positional arguments "
+                        "(point_data, like and overwrite_input are keywords)")
+    points, cells = _points_and_cells(grid)
     path = Path(path)
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
@@ -442,6 +458,15 @@ def write_surface_grid(path, points, cells: dict[str, np.ndarray], point_data=No
         meshio.write_points_cells(tmp, pts, [(t, np.asarray(c)) for t, c in cells.items()],
                                   point_data=point_data or {})
     return path
+
+
+def _points_and_cells(grid):
+    if hasattr(grid, "points") and hasattr(grid, "cells"):
+        return grid.points, dict(grid.cells)
+    if isinstance(grid, tuple) and len(grid) == 2:
+        return grid[0], dict(grid[1])
+    raise TypeError("grid must be a SurfaceGrid (anything with points and cells) or a (points, cells) "
+                    f"pair, got {type(grid).__name__}")
 
 
 def _write_cgns_surface(path: Path, pts: np.ndarray, like, overwrite_input: bool) -> Path:

@@ -32,7 +32,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 from jaxtyping import Array
 
-__all__ = ["KERNELS", "COMPACT_KERNELS", "kernel_function", "min_degree"]
+__all__ = ["KERNELS", "COMPACT_KERNELS", "kernel_function", "min_degree", "needs_sigma"]
 
 
 def _safe_sqrt(r2: Array) -> Array:
