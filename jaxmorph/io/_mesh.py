@@ -73,7 +73,7 @@ import numpy as np
 
 from ._files import atomic_output, same_file
 
-__all__ = ["Mesh", "Zone", "read_mesh", "write_mesh"]
+__all__ = ["Mesh", "Zone", "read_mesh", "summary", "write_mesh"]
 
 # VTK cell type ids, which SU2 uses too.
 _SU2_IDS = {"line": 3, "triangle": 5, "quad": 9, "tetra": 10, "hexahedron": 12, "wedge": 13, "pyramid": 14}
@@ -173,14 +173,7 @@ class Mesh:
 
     def __repr__(self) -> str:
         """One line (the dataclass's would print every array): nodes, cells by type, markers."""
-        cells = ", ".join(f"{n} {t}" for t, n in self.element_counts().items()) or "no cells"
-        parts = [f"{self.points.shape[0]} nodes in {self.dim}-D", cells,
-                 f"markers {sorted(self.markers)}"]
-        if self.zones:
-            parts.append(f"{len(self.zones)} zones")
-        if self.source:
-            parts.append(f"from {self.source}")
-        return "Mesh(" + ", ".join(parts) + ")"
+        return summary(self)
 
     def element_counts(self) -> dict[str, int]:
         """Number of domain cells per type."""
@@ -203,6 +196,19 @@ class Mesh:
         if points.shape != self.points.shape:
             raise ValueError(f"points must have shape {self.points.shape}, got {points.shape}")
         return Mesh(points, self.cells, self.markers, source=None, zones=self.zones, layout=self.layout)
+
+
+def summary(grid) -> str:
+    """``Kind(N nodes in d-D, cells by type, markers, zones, source)``: the one-line repr of a
+    `Mesh` or a `SurfaceGrid` (anything with points, cells, markers, zones and source)."""
+    cells = ", ".join(f"{len(c)} {t}" for t, c in grid.cells.items()) or "no cells"
+    parts = [f"{grid.points.shape[0]} nodes in {grid.points.shape[1]}-D", cells,
+             f"markers {sorted(grid.markers)}"]
+    if grid.zones:
+        parts.append(f"{len(grid.zones)} zones")
+    if grid.source:
+        parts.append(f"from {grid.source}")
+    return f"{type(grid).__name__}(" + ", ".join(parts) + ")"
 
 
 def _connectivity(c, n_points: int, name: str) -> np.ndarray:

@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._files import atomic_output, path_first, same_file
-from ._mesh import Zone, read_mesh
+from ._mesh import Zone, read_mesh, summary
 
 __all__ = ["SurfaceGrid", "read_plot3d", "read_su2_markers", "read_surface_grid", "write_surface_grid"]
 
@@ -74,14 +74,7 @@ class SurfaceGrid(NamedTuple):
 
     def __repr__(self) -> str:
         """One line (a NamedTuple would print every array): nodes, cells by type, markers."""
-        cells = ", ".join(f"{len(c)} {t}" for t, c in self.cells.items()) or "no cells"
-        parts = [f"{self.n_nodes} nodes in {self.points.shape[1]}-D", cells,
-                 f"markers {sorted(self.markers)}"]
-        if self.zones:
-            parts.append(f"{len(self.zones)} zones")
-        if self.source:
-            parts.append(f"from {self.source}")
-        return "SurfaceGrid(" + ", ".join(parts) + ")"
+        return summary(self)
 
 
 def _check_file(path) -> Path:
