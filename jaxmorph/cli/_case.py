@@ -62,6 +62,8 @@ from pathlib import Path
 import numpy as np
 
 from ..design import FD_STEP
+from ._case_constraints import AXES as _AXES
+from ._case_constraints import ConstraintSpec, constraint_functions, read_constraint, shown
 
 try:
     import tomllib
@@ -73,7 +75,6 @@ __all__ = ["Case", "CaseError", "ConstraintSpec", "constraint_functions", "load_
 _REQUIRED = object()
 _REPAIRS = ("g0", "g1", "none")
 _G0_GAMMAS = ("auto", "mean", "weighted")
-_AXES = ("x", "y", "z")
 _CYLINDRICAL = ("radial", "azimuthal", "axial")
 _SECTIONS = {
     "model": {"step", "fixed", "deformable", "repair", "g0_gamma", "g0_lead"},
@@ -85,18 +86,9 @@ _SECTIONS = {
     "outputs": {"dir", "step", "surface_grid", "volume_grid", "report", "gradient"},
     "check": {"tolerance", "step", "g0_tolerance", "dofs", "output"},
     "gradient": {"su2_config", "normal"},
-    "constraints": set(),  # per kind: _CONSTRAINT_KEYS
+    "constraints": set(),  # per kind: _case_constraints.CONSTRAINT_KEYS
 }
 _NORMALS = ("density", "integrated")
-_CONSTRAINT_COMMON = {"name", "kind", "lower", "upper", "equals"}
-_CONSTRAINT_KEYS = {
-    "thickness_3d": {"points", "direction", "faces", "relative"},
-    "volume": {"stations", "axis"},
-    "le_te": {"stations", "trailing_edges", "axis", "chord", "faces", "free"},
-    "le_radius": {"stations", "axis", "chord", "faces", "relative"},
-    "curvature": {"faces", "curvature", "relative"},
-}
-_CURVATURES = ("mean", "gaussian", "combined")
 _OUTPUT_DEFAULTS = {"step": "morphed.step", "surface_grid": "surface.vtu", "volume_grid": "volume.vtu",
                     "report": "report.json", "gradient": "gradient.csv"}
 
@@ -262,7 +254,7 @@ class Case:
 
     def convert(self, value, full: str, kind: str):
         def bad(expected):
-            return self.error(full, f"expected {expected}, got {_shown(value)}")
+            return self.error(full, f"expected {expected}, got {shown(value)}")
 
         if kind == "str":
             if not isinstance(value, str):
@@ -321,11 +313,6 @@ class Case:
     def inputs(self) -> list[Path]:
         return [p for p in (self.path, self.model_step, self.surface, self.volume, self.su2_config)
                 if p is not None]
-
-
-def _shown(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def load_case(path, *, out_dir=None) -> Case:
@@ -473,7 +460,7 @@ def load_case(path, *, out_dir=None) -> Case:
     if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
         raise case.error("constraints", "expected [[constraints]] tables")
     for i, table in enumerate(raw):
-        spec = _constraint(case, table, f"constraints[{i}]", n_faces)
+        spec = read_constraint(case, table, f"constraints[{i}]", n_faces)
         if any(spec.name == other.name for other in case.constraints):
             raise case.error(f"constraints[{i}].name", f"{spec.name!r} is used twice")
         case.constraints.append(spec)
@@ -602,118 +589,3 @@ def _dof(case: Case, dof: dict, path: str, jm):
     if lower is not None and upper is not None and not lower <= upper:
         raise case.error(f"{path}.upper", f"upper {upper} < lower {lower}")
     return name, jm.Dof(step, handles, direction, scale=scale, lower=lower, upper=upper)
-
-
-# ----------------------------------------------------------------------------- [[constraints]]
-
-
-@dataclass
-class ConstraintSpec:
-    """One checked ``[[constraints]]`` table: its name, kind, the builder's keyword arguments
-    (``jaxmorph.design.<kind>``), the bounds and where it is in the case file (``path``)."""
-
-    name: str
-    kind: str
-    options: dict
-    lower: float | None = None
-    upper: float | None = None
-    equals: float | None = None
-    path: str = ""
-
-
-def _direction(case: Case, table: dict, path: str, key: str, default):
-    if key not in table:
-        return default
-    raw = table[key]
-    if isinstance(raw, str):
-        if raw not in _AXES:
-            raise case.error(f"{path}.{key}", f"must be one of {list(_AXES)} or [vx, vy, vz], got {raw!r}")
-        return raw
-    vec = case.convert(raw, f"{path}.{key}", "vector")
-    if not np.linalg.norm(vec) > 0:
-        raise case.error(f"{path}.{key}", "must be a non-zero vector")
-    return tuple(vec)
-
-
-def _constraint(case: Case, table: dict, path: str, n_faces: int) -> ConstraintSpec:
-    k = int(path[path.index("[") + 1:-1])
-    kind = case.get(table, path, "kind", "str")
-    if kind not in _CONSTRAINT_KEYS:
-        raise case.error(f"{path}.kind", f"must be one of {list(_CONSTRAINT_KEYS)}, got {kind!r}")
-    case.unknown_keys(table, path, _CONSTRAINT_COMMON | _CONSTRAINT_KEYS[kind])
-    name = case.get(table, path, "name", "str", f"{kind}{k}")
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
-        raise case.error(f"{path}.name", f"must be an identifier (letters, digits, _), got {name!r}")
-    options: dict = {}
-    allowed = _CONSTRAINT_KEYS[kind]
-    if "faces" in allowed and ("faces" in table or kind == "curvature"):
-        faces = case.get(table, path, "faces", "ints")
-        for f in faces:
-            if not 0 <= f < n_faces:
-                raise case.error(f"{path}.faces", f"face {f} out of range (the model has {n_faces} faces, "
-                                 f"0 to {n_faces - 1})")
-        options["faces"] = faces
-    if "stations" in allowed:
-        stations = case.get(table, path, "stations", "numbers")
-        if not stations:
-            raise case.error(f"{path}.stations", "needs at least one station")
-        if kind == "volume" and (len(stations) < 2 or not all(np.diff(stations) > 0)):
-            raise case.error(f"{path}.stations", f"must be two or more increasing numbers, got {stations}")
-        options["stations"] = stations
-    if "relative" in allowed and "relative" in table:
-        if not isinstance(table["relative"], bool):
-            raise case.error(f"{path}.relative", f"expected true or false, got {_shown(table['relative'])}")
-        options["relative"] = table["relative"]
-    for key, default in (("axis", "y"), ("chord", "x"), ("direction", "z"), ("free", None)):
-        if key in allowed and key in table:
-            options[key] = _direction(case, table, path, key, default)
-    if kind == "thickness_3d":
-        options["points"] = case.get(table, path, "points", "points")
-    if kind == "le_te":
-        options["trailing_edges"] = case.get(table, path, "trailing_edges", "ints")
-    if kind == "curvature" and "curvature" in table:
-        measure = case.get(table, path, "curvature", "str")
-        if measure not in _CURVATURES:
-            raise case.error(f"{path}.curvature", f"must be one of {list(_CURVATURES)}, got {measure!r}")
-        options["kind"] = measure
-    bounds = {key: case.get(table, path, key, "number", None) for key in ("lower", "upper", "equals")}
-    if bounds["equals"] is not None and (bounds["lower"] is not None or bounds["upper"] is not None):
-        raise case.error(f"{path}.equals", "an equality constraint takes no lower or upper bound")
-    if bounds["lower"] is not None and bounds["upper"] is not None and not bounds["lower"] <= bounds["upper"]:
-        raise case.error(f"{path}.upper", f"upper {bounds['upper']} < lower {bounds['lower']}")
-    return ConstraintSpec(name, kind, options, path=path, **bounds)
-
-
-def constraint_functions(case: Case, reference) -> dict:
-    """``{name: constraint}`` for the case's ``[[constraints]]``, built on ``reference`` (e.g.
-    ``Parameterization.reference``): callables of the morphed model, for
-    `jaxmorph.design.OutputSet`, `jaxmorph.openmdao.GeometryComponent` or a `Parameterization`
-    output.  A constraint the geometry refuses (a station that misses the wing, a line that
-    does not pierce it twice) raises a `CaseError` naming its table."""
-    from .. import design
-
-    out = {}
-    for spec in case.constraints:
-        opts = dict(spec.options)
-        try:
-            if spec.kind == "volume":
-                breaks = design.volume_breakpoints(reference)
-                stations, axis = opts["stations"], opts.get("axis", "y")
-
-                def fn(model, stations=stations, axis=axis, breaks=breaks):
-                    return design.volume(model, stations=stations, axis=axis, breaks=breaks)
-            elif spec.kind == "thickness_3d":
-                points, direction = opts.pop("points"), opts.pop("direction", "z")
-                if isinstance(direction, str):
-                    direction = np.eye(3)[_AXES.index(direction)]
-                fn = design.thickness_3d(reference, points, direction, **opts)
-            elif spec.kind == "le_te":
-                fn = design.le_te(reference, opts.pop("stations"), **opts)
-            elif spec.kind == "le_radius":
-                fn = design.le_radius(reference, opts.pop("stations"), **opts)
-            else:
-                fn = design.curvature(reference, opts.pop("faces"), **opts)
-        except ValueError as exc:
-            raise case.error(spec.path, str(exc)) from None
-        out[spec.name] = fn
-    return out

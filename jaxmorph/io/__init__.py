@@ -9,7 +9,7 @@ markers, CGNS, meshio formats, plot3d) by :func:`read_surface_grid`.
 """
 
 from ._brep_occ import brep_from_occ as brep_from_occ
-from ._brep_occ import brep_to_occ as brep_to_occ
+from ._brep_to_occ import brep_to_occ as brep_to_occ
 from ._check import StepCheck as StepCheck
 from ._check import check_step as check_step
 from ._files import atomic_output as atomic_output
@@ -25,7 +25,6 @@ from ._sample import curve_points as curve_points
 from ._sample import surface_points as surface_points
 from ._sensitivity import read_sensitivity as read_sensitivity
 from ._sensitivity import read_su2_sensitivity as read_su2_sensitivity
-from ._sensitivity import wall_normals as wall_normals
 from ._sensitivity import write_sensitivity as write_sensitivity
 from ._sew import SewReport as SewReport
 from ._step import LENGTH_UNITS as LENGTH_UNITS
@@ -40,6 +39,7 @@ from ._surface_grid import read_plot3d as read_plot3d
 from ._surface_grid import read_su2_markers as read_su2_markers
 from ._surface_grid import read_surface_grid as read_surface_grid
 from ._surface_grid import write_surface_grid as write_surface_grid
+from ._wall_normals import wall_normals as wall_normals
 
 __all__ = [
     "LENGTH_UNITS", "Mesh", "SU2Convention", "SewReport", "StepCheck", "SurfaceGrid", "Zone",

@@ -91,7 +91,8 @@ from OCP.XCAFApp import XCAFApp_Application
 from OCP.XCAFDoc import XCAFDoc_ColorSurf, XCAFDoc_DocumentTool
 
 from ..brep import BRep
-from ._brep_occ import _brep_from_occ, _brep_to_occ, prepare_for_step, retagged
+from ._brep_occ import _brep_from_occ, retagged
+from ._brep_to_occ import _brep_to_occ, prepare_for_step
 from ._files import atomic_output, same_file
 from ._sew import SewReport, looks_unsewn, sewing_tolerance
 from ._sew import sew as sew_shape
