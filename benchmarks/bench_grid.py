@@ -102,7 +102,7 @@ def main(argv=None):
         mesh = grid_cases.gmsh_surface_mesh(step, args.size)
     nodes = mesh.nodes
     n = nodes.shape[0]
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     print(f"wing-body: {len(brep.faces)} faces, gmsh mesh of {n} nodes, {mesh.triangles.shape[0]} "
           f"triangles ({time.perf_counter() - t0:.1f} s to mesh)")
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; shared machine, timings are noisy\n")

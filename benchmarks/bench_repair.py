@@ -75,7 +75,7 @@ def main(argv=None):
 
     ref = model(args.side)
     n_cp = ref.n_control_points()
-    diag = float(ref.diagonal())
+    diag = float(ref.diagonal)
     print(f"model: {len(ref.faces)} faces, {n_cp} control points, diagonal {diag:.3g}")
 
     t0 = time.perf_counter()

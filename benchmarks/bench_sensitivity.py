@@ -140,7 +140,7 @@ def main(argv=None) -> None:
 
     step_file = ROOT / "tests" / "data" / "ubend2.stp"
     brep = jm.read_step(step_file)
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     mesh = grid_cases.gmsh_surface_mesh(step_file, args.size or diag / 60)
     print(f"ubend2: {len(brep.faces)} faces, {brep.n_control_points()} control points, "
           f"{mesh.nodes.shape[0]} surface nodes")

@@ -127,7 +127,7 @@ def test_built_surface_is_the_reimported_step_by_occ(run):
     uu, vv = np.meshgrid(np.linspace(0.0, 1.0, 37), np.linspace(0.0, 1.0, 29), indexing="ij")
     ours = np.asarray(built.evaluate(uu, vv)).reshape(-1, 3)
     theirs = occ_surface_d0(occ, uu, vv)
-    assert np.abs(ours - theirs).max() <= 1e-12 * float(results.case.brep.diagonal())
+    assert np.abs(ours - theirs).max() <= 1e-12 * float(results.case.brep.diagonal)
     # the section at the inlet: a circle of radius 1/2 in the plane x = 0 about the origin
     ring = occ_surface_d0(occ, np.zeros(200), np.linspace(0.0, 1.0, 200))
     assert np.abs(ring[:, 0]).max() <= 1e-9
@@ -163,7 +163,7 @@ def test_normal_sensitivity_uses_occ_outward_normals(run):
     v = np.linspace(0.0, 1.0, n_v + 1)[:-1]
     uu, vv = np.meshgrid(u, v, indexing="ij")
     d = occ_surface_d1(occ, uu, vv)
-    assert np.abs(d[:, 0] - results.case.grid.points).max() <= 1e-12 * float(results.case.brep.diagonal())
+    assert np.abs(d[:, 0] - results.case.grid.points).max() <= 1e-12 * float(results.case.brep.diagonal)
     n = np.cross(d[:, 1], d[:, 2])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     centre = np.array(module.make_duct.centreline(uu.ravel() * results.report["geometry"]["built"][

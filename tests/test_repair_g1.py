@@ -109,7 +109,7 @@ def test_the_fillet_edges_are_selected(box, g1):
 
 def test_g1_restored_with_g0_kept_and_the_export_valid(box, g1, morphed, tmp_path):
     moved, after_g0 = morphed
-    diag = float(box.diagonal())
+    diag = float(box.diagonal)
     before = jm.continuity(after_g0, per_span=10, n_arc=60)
     angle_before = max(before[e].g1_degrees for e in FILLET_EDGES)
     assert angle_before >= 1.0  # the morph broke G1 (G0Repair does not restore it)

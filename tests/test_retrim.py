@@ -70,7 +70,7 @@ class Case:
         self.fixed = [i for i in range(len(brep.faces)) if i not in deformable]
         self.retrim = jm.Retrim(brep, self.fixed)
         self.reference = self.retrim.reference
-        self.diag = float(self.reference.diagonal())
+        self.diag = float(self.reference.diagonal)
         self.handles = np.asarray(handles, dtype=np.float64)
         self.morph = jm.MultiStepMorph([jm.MorphStep(self.handles, kernel, sigma)])
         self.chord = chord

@@ -35,7 +35,7 @@ class Closed:
         self.deformable = [i for i in range(len(self.brep.faces)) if i not in self.fixed]
         self.retrim = jm.Retrim(self.brep, self.fixed)
         self.reference = self.retrim.reference
-        self.diag = float(self.reference.diagonal())
+        self.diag = float(self.reference.diagonal)
         self.morph = jm.MultiStepMorph([jm.MorphStep(HANDLES, "wendland_c2", 1.2)])
         junction = self.retrim.junctions[0].edge
 
@@ -156,4 +156,4 @@ def test_sharp_trailing_edge_closed_junction():
     for ref in edge.coedges:
         uv = occ_curve_d0(curve_to_occ(retrim.reference.coedge(ref).pcurve), t)
         on = occ_surface_d0(surface_to_occ(retrim.reference.faces[ref.face].surface), uv[:, 0], uv[:, 1])
-        assert np.linalg.norm(on - x, axis=1).max() <= 1e-8 * float(brep.diagonal()), ref
+        assert np.linalg.norm(on - x, axis=1).max() <= 1e-8 * float(brep.diagonal), ref

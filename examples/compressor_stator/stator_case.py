@@ -552,7 +552,7 @@ def plot(path: Path, case: Case, fns: Functions, designs: dict, phases: list[dic
 
 def _write_grid(path: Path, nodes, triangles, point_data) -> None:
     with atomic_output(Path(path), suffix=".vtu") as tmp:
-        write_surface_grid(tmp, nodes, {"triangle": triangles}, point_data)
+        write_surface_grid((nodes, {"triangle": triangles}), tmp, point_data=point_data)
 
 
 def main(out_dir: str | os.PathLike = "stator-case", *, quick: bool = False, verbose: bool = True):

@@ -374,7 +374,7 @@ def build_case(model: str = "duct", quick: bool = False, out: Path | None = None
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
     make = _duct_model if model == "duct" else _ubend_model
     brep, width, global_at, local_at, (n_u, n_v), closed_v, repair, info = make(quick, out)
-    diagonal = float(brep.diagonal())
+    diagonal = float(brep.diagonal)
     fixed = _end_rows(brep)
     pts, normals = _wall_points(brep, global_at)
     global_h = pts + OFFSET * width * normals

@@ -67,10 +67,10 @@ def main(argv=None):
     print(f"nodes moved by up to {np.linalg.norm(moved - mesh.nodes, axis=1).max():.3f}; "
           f"|dx/db| up to {np.abs(sens).max():.2f}")
     cells = {"triangle": mesh.triangles}
-    write_surface_grid(out / "reference.vtu", mesh.nodes, cells,
-                       {"residual": grid.residual, "faces": grid.n_faces.astype(float)})
-    write_surface_grid(out / "morphed.vtu", moved, cells,
-                       {"sensitivity": np.linalg.norm(sens, axis=(1, 2))})
+    write_surface_grid((mesh.nodes, cells), out / "reference.vtu",
+                       point_data={"residual": grid.residual, "faces": grid.n_faces.astype(float)})
+    write_surface_grid((moved, cells), out / "morphed.vtu",
+                       point_data={"sensitivity": np.linalg.norm(sens, axis=(1, 2))})
     print(f"wrote {out / 'reference.vtu'} and {out / 'morphed.vtu'}")
 
 

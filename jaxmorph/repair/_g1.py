@@ -322,7 +322,7 @@ class G1Repair(eqx.Module):
             if value not in range(1, 9):
                 raise ValueError(f"{name} must be 1 to 8, got {value}")
         chosen = set(select_deformable(reference, deformable))
-        self.scale = max(float(reference.diagonal()), 1e-300)
+        self.scale = max(float(reference.diagonal), 1e-300)
         surfaces = [f.surface for f in reference.faces]
 
         # 1. the G1 edges: matched test points, derivative rows, reference angles

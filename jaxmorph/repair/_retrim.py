@@ -496,7 +496,7 @@ class Retrim(eqx.Module):
         if len(fixed) == len(reference.faces):
             raise ValueError("fixed: every face is fixed; nothing can move")
         is_fixed = set(fixed)
-        diag = float(reference.diagonal())
+        diag = float(reference.diagonal)
 
         # junction edges: one coedge on a fixed face, one on a deformable face
         junction_edges = []
