@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from test_parameterization import _BUILDERS, _MODELS
 
-from jaxmorph.repair._g0 import _PHI, _kernel_sum, _spread_weights, _squared_distances
+from jaxmorph.repair._g0_kernels import _PHI, _kernel_sum, _spread_weights, _squared_distances
 
 
 @pytest.fixture(scope="module")

@@ -125,15 +125,10 @@ MAX_LINES = 700
 # longer applies, so the lists only shrink).  Nothing else may be added: fix the module instead.
 LONG_MODULES = {  # module: its line count when listed
     "design/_constraints.py": 1186,  # five constraints, their own NURBS evaluator, a Newton solver
-    "repair/_g0.py": 1007,  # G0Repair, its report and its set-up
     "repair/_retrim.py": 771,  # Retrim and its junction fit
 }
 PRIVATE_IMPORTS: set[tuple[str, str]] = set()  # (importing module, private module or name): none left
-EXAMPLE_PRIVATE_IMPORTS = {  # (example file, private module)
-    # not in the rooms of the change that added this rule; the public spelling is now
-    # `from jaxmorph.cli import bundled_model` (a one-line fix)
-    ("examples/openmdao_wing/openmdao_wing.py", "jaxmorph.cli._demo"),
-}
+EXAMPLE_PRIVATE_IMPORTS: set[tuple[str, str]] = set()  # (example file, private module): none left
 MODULE_CYCLES: set[frozenset[str]] = set()  # sets of modules importing each other: none left
 
 

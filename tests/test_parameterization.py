@@ -266,6 +266,18 @@ def test_check_gradient_table(rae2822):
     noise = 8 * np.finfo(float).eps * np.sum(np.abs(g) * np.abs(np.asarray(p.surface_nodes(model.b)))) / STEP
     assert np.allclose(adj.fd, expected, rtol=0, atol=1e-10 * np.abs(expected).max() + noise)
     assert adj.max_relative_error <= 1e-6
+    # the five-point stencil: -f(b+2h) + 8 f(b+h) - 8 f(b-h) + f(b-2h), over 12 h
+    k = p.size - 1
+    four = check_gradient(p, model.b, step=STEP, scheme="central4", dofs=[k])
+    e = np.zeros(p.size)
+    e[k] = STEP
+    f = [np.asarray(p.surface_nodes(np.asarray(model.b) + c * e)) for c in (2, 1, -1, -2)]
+    expected = (-f[0] + 8 * f[1] - 8 * f[2] + f[3]) / (12 * STEP)
+    noise = 32 * np.finfo(float).eps * max(np.abs(x).max() for x in f) / STEP  # the orders of the sums
+    assert np.allclose(four.fd[..., k], expected, rtol=0, atol=noise)
+    assert four.max_relative_error <= 1e-6 and "central4" in four.table()
+    with pytest.raises(ValueError, match="scheme must be one of"):
+        check_gradient(p, model.b, scheme="central6")
 
 
 # -- the RAE 2822: volume grid, curves, normals, pyGeo names ------------------------------------

@@ -80,7 +80,7 @@ def _check_case(param, reference, b, deformable, tmp_path, name, gap_limit=1e-7)
     repaired, corrections = g0.repair(morphed)
     assert not g0.check(corrections)  # within max_correction
     assert float(np.max(np.asarray(corrections.correction))) <= 10.0 * float(corrections.morph)
-    diagonal = float(reference.diagonal())
+    diagonal = float(reference.diagonal)
     between = set(g0.edges) - set(g0.open_edges)
     opened = {e.edge: (e.g0 - own[e.edge]) / diagonal for e in jm.continuity(repaired).edges
               if e.edge in between}
@@ -148,21 +148,21 @@ def test_fused_wing_body_stays_valid_after_the_repair(fused):
     brep, param, folder = fused
     assert len(brep.faces) == 3
     b = np.array([0.8, -0.6, 1.0, -1.0, 0.9, 0.7])
-    # 1e-6, not 1e-7: the closed junction edge (OCC's intersection curve) keeps 3-4e-7 beyond the
-    # reference's own 3.5e-6 gap in both Gamma modes (issue 19 leaves that open)
-    _check_case(param, brep, b, None, folder, "fused", gap_limit=1e-6)
+    # every edge within 1e-7 beyond the reference's own gaps (measured: the closed junction 3.6e-9
+    # beyond its own 2.2e-5, the tip 2.2e-8; 'auto' chose 'weighted')
+    _check_case(param, brep, b, None, folder, "fused")
 
 
 def test_fused_wing_body_jacobian_is_central_differences(fused):
-    """The difference shrinks as the step grows (weighted: 2.4e-4 at 1e-6, 4.2e-5 at 1e-5, 1.8e-6 at
-    1e-4; mean: 1e-4, 8.3e-6, 9.8e-7): round-off of the evaluation (singular values kept down to
-    1e-6 of the largest), not a wrong derivative rule; before coincident Gamma points became one
-    spreading centre it was 0.32 at every step."""
+    """Per DoF within 1e-6 at step 1e-3 (measured 6.8e-7; the five-point stencil at 3e-4: 7.0e-7).
+    Smaller steps are worse (1.8e-6 at 1e-4, 4.2e-5 at 1e-5): round-off of the evaluation
+    (singular values kept down to 1e-6 of the largest) over the step, not a wrong derivative rule;
+    before coincident Gamma points became one spreading centre it was 0.32 at every step."""
     _, param, _ = fused
     b = np.array([0.3, 0.5, -0.4, 0.2, 0.6, -0.7])
-    coarse = jm.check_gradient(param, b, output="control_points", step=1e-4)
+    coarse = jm.check_gradient(param, b, output="control_points", step=1e-3)
     fine = jm.check_gradient(param, b, output="control_points", step=1e-5)
-    assert coarse.max_relative_error <= 2.5e-6, coarse.table()
+    assert coarse.max_relative_error <= 1e-6, coarse.table()
     assert coarse.max_relative_error < fine.max_relative_error  # the FD side's round-off dominates
 
 
@@ -189,3 +189,25 @@ def test_five_patch_wing_jacobian_is_central_differences(five_patch):
                               step=1e-4)
     assert float(np.max(check.abs_error)) <= 1e-6 * float(np.max(np.abs(check.ad))), check.table()
     assert float(np.median(check.rel_error)) <= 1e-6, check.table()
+
+
+# ---------------------------------------------------------------- random designs
+
+#: ``(step, scheme)`` of the central differences per model: the M6-like and five-patch repairs
+#: round off little; the fused wing-body's (singular values kept down to 1e-6 of the largest) rounds
+#: off near 1e-10, so its two-point differences reach 1e-6 of the largest entry at no step (1.0e-6
+#: at 1e-3 on this design): the five-point stencil at 3e-4.
+RANDOM_STEP = {"m6": (1e-4, "central"), "fused": (3e-4, "central4"), "five_patch": (1e-4, "central")}
+
+
+@pytest.mark.parametrize("model", list(RANDOM_STEP))
+def test_jacobian_at_a_random_design(request, model):
+    """The Jacobian of the repaired control points against central differences at a seeded random
+    design in [-1, 1]^n (the fixed designs above are hand-picked), measured against the Jacobian's
+    largest entry, as OpenMDAO's checks do."""
+    fixture = request.getfixturevalue(model)
+    param = fixture[2] if model == "m6" else fixture[1]
+    b = np.random.default_rng(list(RANDOM_STEP).index(model) + 190).uniform(-1.0, 1.0, param.size)
+    step, scheme = RANDOM_STEP[model]
+    check = jm.check_gradient(param, b, output="control_points", step=step, scheme=scheme)
+    assert float(np.max(check.abs_error)) <= 1e-6 * float(np.max(np.abs(check.ad))), check.table()

@@ -56,7 +56,7 @@ def _perturbed(brep, faces, size, seed=0):
 
 
 def test_gaps_close_to_round_off_and_the_export_is_valid(wing, wing_repair, tmp_path):
-    diag = float(wing.diagonal())
+    diag = float(wing.diagonal)
     moved = _perturbed(wing_repair.reference, [0, 1], 1e-3 * diag)
     before = _dense(moved)
     assert before.max_g0_relative >= 1e-3
@@ -135,7 +135,7 @@ def test_refinement_keeps_the_reference_geometry(box_repair):
     (rep,) = repair.report
     assert rep.face == 1 and rep.refined
     assert rep.degrees == ((1, 1), (3, 3))
-    assert rep.geometry_change <= 1e-13 * float(box.diagonal())
+    assert rep.geometry_change <= 1e-13 * float(box.diagonal)
     assert jm.continuity(repair.reference).max_g0_relative <= 1e-13
     # the morphed original (unrefined) model is refused with a clear message
     with pytest.raises(ValueError, match="morph G0Repair.reference"):
@@ -146,7 +146,7 @@ def test_repair_reduces_the_gaps_of_a_refined_trimmed_face(box_repair):
     # one refinement round only: the gaps shrink (about 50x) but do not reach 1e-7 (issue 5 open)
     _, repair = box_repair
     ref = repair.reference
-    diag = float(ref.diagonal())
+    diag = float(ref.diagonal)
     moved = _perturbed(ref, [1], 1e-3 * diag, seed=4)
     before = jm.continuity(moved).max_g0_relative
     after = jm.continuity(repair(moved)).max_g0_relative
@@ -189,7 +189,7 @@ def test_whole_wing_of_a_wing_body(wing_body_repair, seed):
     """
     brep, wing, repair = wing_body_repair
     assert len(wing) == 3 and repair.faces == tuple(wing) and not repair.junction_edges
-    diag = float(brep.diagonal())
+    diag = float(brep.diagonal)
     handles = np.array([[0.3, 2.2, 0.1], [0.9, 2.2, 0.1], [0.55, 3.4, 0.12], [0.95, 3.4, 0.12]])
     morph = jm.MultiStepMorph([jm.MorphStep(handles, "wendland_c2", 1.5)])
     d = np.random.default_rng(seed).uniform(-1.0, 1.0, size=handles.shape) * 0.05  # chord 1
@@ -259,7 +259,7 @@ def test_planar_caps_and_strip_follow_a_morphed_skin(tmp_path):
     assert set(caps) == {2, 3}
     assert all(r.refined and r.geometry_change <= 1e-13 for r in caps.values())
     ref = repair.reference
-    diag = float(ref.diagonal())
+    diag = float(ref.diagonal)
     lo, hi = (np.asarray(a) for a in ref.bounding_box())
     rng = np.random.default_rng(0)
     handles = lo + (hi - lo) * rng.uniform(size=(6, 3))
@@ -280,7 +280,7 @@ def test_ubend_faces_follow_their_edges(tmp_path):
     ubend = jm.read_step(DATA / "ubend2.stp")
     repair = jm.G0Repair(ubend)
     assert len(repair.faces) == 4 and not any(r.refined for r in repair.report)
-    diag = float(ubend.diagonal())
+    diag = float(ubend.diagonal)
     moved = _perturbed(repair.reference, range(4), 1e-3 * diag, seed=5)
     # the inlet and outlet rows bound one face each (free edges, not repaired): keep them
     shared = set(ubend.shared_edges())
@@ -311,7 +311,9 @@ def test_ubend_faces_follow_their_edges(tmp_path):
 
 @pytest.fixture(scope="module")
 def box_lead_repair():
-    return jm.G0Repair(brep_from_occ(filleted_box().wrapped, name="filleted box"), lead=[1, 4])
+    """The default (``gamma="auto"``, ``lead="auto"``): without lead faces neither Gamma mode closes
+    the trial morph (1.7e-4 and 4.2e-5 of the diagonal), so it tries the faces `auto_lead` finds."""
+    return jm.G0Repair(brep_from_occ(filleted_box().wrapped, name="filleted box"))
 
 
 def test_lead_faces_close_the_filleted_box_at_its_tangent_corners(box_lead_repair, tmp_path):
@@ -319,8 +321,10 @@ def test_lead_faces_close_the_filleted_box_at_its_tangent_corners(box_lead_repai
     correction reaches 1e-7) lead the edges they share with the untrimmed sides and fillets."""
     repair = box_lead_repair
     assert repair.lead.faces == (1, 4) and len(repair.lead.edges) == 16  # 8 lines, 8 arcs
+    assert repair.report.lead == (1, 4) and "lead [1, 4]" in repair.report.reason
+    assert [t[0] for t in repair.report.trials][:2] == ["mean", "weighted"]
     ref = repair.reference
-    diag = float(ref.diagonal())
+    diag = float(ref.diagonal)
     assert jm.continuity(ref).max_g0_relative <= 1e-13  # the refinement is exact
     lo, hi = (np.asarray(a) for a in ref.bounding_box())
     rng = np.random.default_rng(0)
@@ -361,6 +365,21 @@ def test_lead_argument_errors():
     # a side plane shares its top edge with the trimmed top: the top cannot follow a refit edge
     with pytest.raises(ValueError, match="lead: edge .* of lead face 0 is not an affine iso-line"):
         jm.G0Repair(box, lead=[0])
+
+
+def test_auto_lead_finds_the_trimmed_faces_with_tangent_corners():
+    """`lead="auto"`'s candidates: the filleted box's top and bottom (each loop: four lines and four
+    arcs meeting tangentially, untrimmed deformable neighbours); none on a wing, none when the
+    neighbours may not move."""
+    from jaxmorph.repair._lead import auto_lead, tangent_corners
+
+    box = brep_from_occ(filleted_box().wrapped, name="filleted box")
+    shared = set(box.shared_edges())
+    assert [tangent_corners(box, f) for f in range(len(box.faces))] == [0, 8, 0, 0, 8, 0, 0, 0, 0, 0]
+    assert auto_lead(box, range(len(box.faces)), shared, set()) == (1, 4)
+    assert auto_lead(box, (1, 4), shared, set()) == ()  # the sides and fillets could not follow
+    wing = brep_from_occ(lofted_wing().wrapped, name="wing")
+    assert auto_lead(wing, range(len(wing.faces)), set(wing.shared_edges()), set()) == ()
 
 
 @pytest.mark.parametrize("model", ["box_lead_repair", "wing_repair", "wing_repair_weighted"])

@@ -39,7 +39,7 @@ def test_spreading_forward_rule_is_stable_where_control_points_nearly_coincide()
     after refinement: 8e-31 apart on the UGAWG hemisphere-cylinder's nose).  Translating the points
     and the centres together changes no distance, so central differences give 0; the tangent written
     as C w x - C (w c) cancelled to about C |x| eps (C ~ 1 / r) instead."""
-    from jaxmorph.repair._g0 import _kernel_sum
+    from jaxmorph.repair._g0_kernels import _kernel_sum
 
     rng = np.random.default_rng(0)
     c = rng.uniform(-1.0, 1.0, (6, 3))

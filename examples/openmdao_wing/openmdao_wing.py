@@ -60,7 +60,7 @@ def build(size: float):
     import jax.numpy as jnp
 
     import jaxmorph as jm
-    from jaxmorph.cli._demo import bundled_model
+    from jaxmorph.cli import bundled_model
     from jaxmorph.design import Parameterization, thickness_3d, volume, volume_breakpoints
 
     brep = jm.read_step(bundled_model())

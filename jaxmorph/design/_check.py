@@ -18,7 +18,7 @@ __all__ = ["FD_STEP", "GradientCheck", "check_gradient"]
 #: model, smooth in b to about 1e-10) where 1e-5 passed.
 FD_STEP = 1e-5
 
-_SCHEMES = ("central", "forward")
+_SCHEMES = ("central", "central4", "forward")
 
 
 class GradientCheck(NamedTuple):
@@ -84,7 +84,12 @@ def check_gradient(param, b, dFdx=None, step: float = FD_STEP, scheme: str = "ce
             ``jax.vjp``); None: the whole Jacobian (``jax.jacfwd``).
         step: the finite-difference step in units of b (the same for every
             DoF; design variables are usually scaled to O(1)).
-        scheme: ``"central"`` (error O(step^2), 2 evaluations per DoF) or
+        scheme: ``"central"`` (error O(step^2), 2 evaluations per DoF),
+            ``"central4"`` (the five-point central stencil, O(step^4), 4 per
+            DoF: for outputs whose evaluation rounds off at 1e-10 or so, such
+            as a G0 repair keeping singular values down to 1e-6 of the largest,
+            where no step of the two-point stencil is both small enough for
+            its truncation and large enough for the round-off) or
             ``"forward"`` (O(step), 1 per DoF).
         output: which output (see `Parameterization.evaluate`).
         dofs: the design variables to check (default: all); the others get
@@ -124,7 +129,12 @@ def check_gradient(param, b, dFdx=None, step: float = FD_STEP, scheme: str = "ce
     for k in dofs:
         e = np.zeros(n)
         e[k] = step
-        d = (value(b + e) - value(b - e)) / (2 * step) if scheme == "central" else (value(b + e) - f0) / step
+        if scheme == "central":
+            d = (value(b + e) - value(b - e)) / (2 * step)
+        elif scheme == "central4":
+            d = (8.0 * (value(b + e) - value(b - e)) - (value(b + 2 * e) - value(b - 2 * e))) / (12 * step)
+        else:
+            d = (value(b + e) - f0) / step
         fd[..., k] = d
 
     diff = np.abs(ad - fd).reshape(-1, n)

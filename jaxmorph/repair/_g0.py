@@ -13,7 +13,9 @@ $B = R_{:,\Gamma}$ (a pseudo-inverse by SVD with a relative cutoff,
 computed once).  With ``gamma="weighted"``, Gamma is every
 control point whose basis reaches a test point and $W$ holds its largest
 normalized basis value (capped at 1: the paper's threshold points get 1);
-with the default ``gamma="mean"`` Gamma is the paper's set and $W = I$.  The
+with ``gamma="mean"`` Gamma is the paper's set and $W = I$ (the default,
+``gamma="auto"``, builds one or both and keeps the one that closes a trial
+morph; see `jaxmorph.repair._g0_choice`).  The
 corrections are spread to the face's control points that touch no test
 point by a Wendland-C0 RBF centred at the Gamma points with
 $\sigma = 4 \max |\delta P_\Gamma|$ (points that touch a test point but
@@ -52,24 +54,22 @@ from dataclasses import replace
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
-from jaxtyping import Array, Float, Int
-from scipy.spatial import cKDTree
+from jaxtyping import Array, Float
 
-from ..brep import BRep, continuity
-from ..nurbs import NurbsCurve, NurbsSurface, surface_derivatives_numpy
-from ..rbf import kernel_function
+from ..brep import BRep
+from ..nurbs import NurbsSurface
+from ._g0_choice import G0Report, _choose, _fold_samples, _unit_normals
+from ._g0_kernels import _Bucket, _groups, _repair_face, _rows
 from ._lead import Lead, refine_for_lead
 from ._setup import (
     GAMMA_MODES,
     RCOND,
+    _selection,
     build_problem,
     check_like_reference,
-    junction_edges,
     refine_face,
     select_deformable,
-    select_fixed,
     sides_of,
     touching,
 )
@@ -97,163 +97,6 @@ class G0Corrections(eqx.Module):
     correction: Float[Array, " f"]
     morph: Float[Array, ""]
     faces: tuple[int, ...] = eqx.field(static=True)
-
-
-def _pad(a: np.ndarray, shape: tuple[int, ...], value=0) -> np.ndarray:
-    out = np.full(shape, value, dtype=a.dtype)
-    out[tuple(slice(0, s) for s in a.shape)] = a
-    return out
-
-
-def _rows(idx: Array, val: Array, x: Array) -> Array:
-    """``sum_k val[:, k] * x[idx[:, k]]`` written out over k (faster than gather + einsum)."""
-    out = val[:, 0, None] * x[idx[:, 0]]
-    for k in range(1, idx.shape[1]):
-        out = out + val[:, k, None] * x[idx[:, k]]
-    return out
-
-
-def _squared_distances(x: Array, y: Array) -> Array:
-    r2 = 0.0
-    for q in range(3):
-        r2 = r2 + (x[:, q, None] - y[None, :, q]) ** 2
-    return r2
-
-
-_PHI = kernel_function("wendland_c0")
-
-
-@jax.custom_jvp
-def _kernel_sum(x: Array, c: Array, w: Array, sigma: Array) -> Array:
-    """``phi(|x_i - c_j|, sigma) @ w`` (Wendland C0), with a forward rule made of matrix products.
-
-    With $C_{ij} = 2 \\phi'(r^2_{ij})$ the tangent is
-    $\\sum_j C_{ij} w_j (x_i - c_j)\\cdot(dx_i - dc_j) + \\sum_j \\phi_{ij} dw_j
-    + \\sum_j \\partial_\\sigma \\phi_{ij} w_j d\\sigma$: the same (n, m) matrices for
-    every tangent, so ``jax.jacfwd`` runs it as a few dense products instead
-    of pushing each tangent through the kernel matrix.
-    """
-    return _PHI(_squared_distances(x, c), sigma) @ w
-
-
-@_kernel_sum.defjvp
-def _kernel_sum_jvp(primals, tangents):
-    x, c, w, sigma = primals
-    dx, dc, dw, dsigma = tangents
-    r2 = _squared_distances(x, c)
-    K, dK = jax.jvp(lambda r: _PHI(r, sigma), (r2,), (jnp.ones_like(r2),))
-    _, dK_ds = jax.jvp(lambda s: _PHI(r2, s), (sigma,), (jnp.ones_like(sigma),))
-    C = 2.0 * dK
-    out = K @ w
-    tangent = K @ dw + (dK_ds @ w) * dsigma
-    for a in range(3):
-        # sum_j C_ij w_j (x_ia - c_ja) dx_ia  and  - sum_j C_ij (x_ia - c_ja) w_j dc_ja.  C_ij (x_i - c_j)
-        # is formed before any sum: C grows like 1/r where points (nearly) coincide, e.g. the collapsed
-        # pole of a hemisphere, while C_ij (x_i - c_j) stays below 2 / sigma.  Expanded as
-        # C w x_i - C (w c) the two products cancelled and left errors of C |x| eps (derivatives
-        # 1e5 times too large on the hemisphere-cylinder's nose).
-        M = C * (x[:, a, None] - c[None, :, a])
-        tangent = tangent + (M @ w) * dx[:, a, None] - M @ (w * dc[:, a, None])
-    return out, tangent
-
-
-@jax.custom_batching.sequential_vmap
-def _inverse(A: Array) -> Array:
-    """``A^{-1}``, one matrix at a time under ``vmap``.
-
-    jaxlib's CPU LAPACK kernels split a *batched* factorization or triangular
-    solve over XLA's intra-op thread pool and wait for the pieces; with two
-    such kernels running at once (two face groups) the program can wait
-    forever.  Measured on the filleted box with ``lead``: 3 of 3 runs hung in
-    ``block_until_ready`` with every XLA thread idle, two of them inside a
-    batched ``getrf``.  With one matrix per call each kernel runs on its
-    calling thread, and the inverse turns every later solve, including the tangents
-    of ``jax.jacfwd``, into a plain matrix product (which also transposes for
-    ``jax.vjp``).
-    """
-    return jsl.lu_solve(jsl.lu_factor(A), jnp.eye(A.shape[-1], dtype=A.dtype))
-
-
-@jax.custom_jvp
-def _spread_weights(XG: Array, sigma: Array, dG: Array, g_mask: Array) -> Array:
-    """``A^{-1} dG`` with $A_{ij} = \\phi(|X_i - X_j|, \\sigma)$ on the Gamma points (identity on padding).
-
-    The tangent $A^{-1}(d\\,dG - dA\\,W)$ reuses the inverse of A, and
-    $dA\\,W$ is the forward rule of `_kernel_sum` (dense products for all
-    tangents at once).  Measured on the U-bend's faces (54 x 54 systems,
-    102 tangents, CPU time): the spreading's ``jax.jacfwd`` ~17 ms through
-    the kernel matrices' own derivatives, ~3 ms reusing the factorization (measured
-    with LU factors, before they became the inverse).
-    """
-    return _inverse(_spread_matrix(XG, sigma, g_mask)) @ dG
-
-
-def _spread_matrix(XG, sigma, g_mask):
-    both = g_mask[:, None] * g_mask[None, :]
-    A = jnp.where(both > 0, _PHI(_squared_distances(XG, XG), sigma), jnp.eye(XG.shape[0]))
-    return A + 1e-12 * jnp.eye(XG.shape[0])  # coincident control points stay solvable
-
-
-@_spread_weights.defjvp
-def _spread_weights_jvp(primals, tangents):
-    XG, sigma, dG, g_mask = primals
-    dXG, dsigma, ddG, _ = tangents
-    A_inv = _inverse(_spread_matrix(XG, sigma, g_mask))
-    W = A_inv @ dG
-    # padding rows of A are constant; padding entries of W are exactly 0
-    _, dAW = jax.jvp(lambda x, s: _kernel_sum(x, x, W, s), (XG, sigma), (dXG, dsigma))
-    return W, A_inv @ (ddG - dAW * g_mask[:, None])
-
-
-def _repair_face(P, dP, dQ, G, H, q_idx, S_g, S_n, g_mask, n_mask, s_mask):
-    """One (padded) face: the repaired control points (nP, 3).
-
-    The Gamma corrections are $\\delta P_\\Gamma = G\\,\\delta P + H\\,\\delta Q$ with
-    $G = -B^+ R$ and $H = B^+ E$ (restricted to the edge points the face
-    uses) assembled once; the selections of Gamma and of the spreading
-    targets are one-hot matrices.  Everything is a small dense product, so
-    a batch of tangents (``jax.jacfwd``) runs as matrix products rather
-    than as gathers and scatters per tangent.
-    """
-    dG = G @ dP + H @ dQ[q_idx]
-    gm, nm = g_mask[:, None], n_mask[:, None]
-    s2 = jnp.max(jnp.sum(dG * dG, axis=-1))
-    moved = s2 > 0
-    sigma = jnp.where(moved, 4.0 * jnp.sqrt(jnp.where(moved, s2, 1.0)), 1.0)
-    XG, XN = S_g.T @ P, S_n.T @ P
-    # padding Gamma points have W = 0, so they add nothing to the sum
-    # coincident Gamma points (a closed skin's seam rows, a collapsed pole) are one spreading centre:
-    # as two, they made the kernel matrix singular up to its 1e-12 shift and the spread corrections
-    # and their derivatives noise (30 % off central differences on the fused wing-body)
-    W = _spread_weights(XG, sigma, dG * s_mask[:, None], s_mask)
-    dN = jnp.where(moved, _kernel_sum(XN, XG, W, sigma), 0.0) * nm
-    return P + S_g @ (dG * gm) + S_n @ dN
-
-
-#: Sample points per face for the fold check (a subset of the test points along the p-curves).
-FOLD_SAMPLES = 256
-
-
-def _unit_normals(surface: NurbsSurface, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals ``S_u x S_v`` at ``uv`` and where they are defined (not at a collapsed pole)."""
-    d = surface_derivatives_numpy(surface, uv[:, 0], uv[:, 1], 1)
-    n = np.cross(d[:, 1, 0], d[:, 0, 1])
-    size = np.linalg.norm(n, axis=1)
-    scale = np.linalg.norm(d[:, 1, 0], axis=1) * np.linalg.norm(d[:, 0, 1], axis=1)
-    ok = size > 1e-8 * np.maximum(scale, 1e-300)
-    return n / np.where(ok, size, 1.0)[:, None], ok
-
-
-def _fold_samples(surface: NurbsSurface, sides) -> tuple[np.ndarray, np.ndarray]:
-    """``(uv, normals)``: up to `FOLD_SAMPLES` test points of a face and its reference normals
-    (NaN where undefined)."""
-    uv = np.concatenate([np.asarray(sd.uv) for sd in sides]) if sides else np.zeros((0, 2))
-    if uv.shape[0] > FOLD_SAMPLES:
-        uv = uv[np.linspace(0, uv.shape[0] - 1, FOLD_SAMPLES).round().astype(int)]
-    if not uv.shape[0]:
-        return uv, np.zeros((0, 3))
-    normals, ok = _unit_normals(surface, uv)
-    return uv, np.where(ok[:, None], normals, np.nan)
 
 
 def _user_stacklevel() -> int:
@@ -287,100 +130,6 @@ def _warn_open_edges(reference: BRep, chosen, junctions, shared) -> tuple[int, .
     return tuple(open_edges)
 
 
-def _groups(problems, surfaces) -> list[list[int]]:
-    """Faces grouped by size (powers of two of Gamma, spreading targets, test points, control
-    points), so that padding inside a group costs at most ~2x and one large face does not
-    make every face as large."""
-    groups: dict[tuple[int, ...], list[int]] = {}
-    for k, (p, s) in enumerate(zip(problems, surfaces)):
-        key = (int(p.gamma.size).bit_length(), int(p.others.size).bit_length(),
-               int(p.r_idx.shape[0]).bit_length(),
-               int(s.control_points.shape[0] * s.control_points.shape[1]).bit_length())
-        groups.setdefault(key, []).append(k)
-    return list(groups.values())
-
-
-def _distinct(points: np.ndarray) -> np.ndarray:
-    """1 for the first of each group of coincident points (within 1e-10 of their spread), else 0."""
-    keep = np.ones(points.shape[0])
-    if points.shape[0] < 2:
-        return keep
-    tol = 1e-10 * max(float(np.ptp(points, axis=0).max()), 1e-300)
-    for i, j in sorted(cKDTree(points).query_pairs(tol)):
-        keep[max(i, j)] = 0.0
-    return keep
-
-
-class _Bucket(eqx.Module):
-    """The padded, stacked G0 problems of a group of faces of similar size."""
-
-    P_ref: Float[Array, "f n 3"]
-    r_idx: Int[Array, "f t k"]
-    r_val: Float[Array, "f t k"]
-    e_idx: Int[Array, "f t ke"]
-    e_val: Float[Array, "f t ke"]
-    pinv: Float[Array, "f g t"]
-    g_idx: Int[Array, "f g"]
-    g_mask: Float[Array, "f g"]
-    s_mask: Float[Array, "f g"]
-    n_idx: Int[Array, "f o"]
-    n_mask: Float[Array, "f o"]
-    G: Float[Array, "f g n"]
-    H: Float[Array, "f g q"]
-    q_idx: Int[Array, "f q"]
-    S_g: Float[Array, "f n g"]
-    S_n: Float[Array, "f n o"]
-    faces: tuple[int, ...] = eqx.field(static=True)
-
-    def __init__(self, faces, surfaces, problems, n_edge_points: int):
-        nP = max(s.control_points.shape[0] * s.control_points.shape[1] for s in surfaces) + 1
-        nT = max(p.r_idx.shape[0] for p in problems)
-        kR = max(p.r_idx.shape[1] for p in problems)
-        kE = max(p.e_idx.shape[1] for p in problems)
-        nG = max(max(p.gamma.size for p in problems), 1)
-        nO = max(p.others.size for p in problems) + 1
-        pad_p = nP - 1  # the last row is always padding
-        self.P_ref = jnp.asarray(np.stack([
-            _pad(np.asarray(s.control_points).reshape(-1, 3), (nP, 3)) for s in surfaces]))
-        self.r_idx = jnp.asarray(np.stack([_pad(p.r_idx, (nT, kR), pad_p) for p in problems]))
-        self.r_val = jnp.asarray(np.stack([_pad(p.r_val, (nT, kR)) for p in problems]))
-        self.e_idx = jnp.asarray(np.stack([_pad(p.e_idx, (nT, kE), n_edge_points) for p in problems]))
-        self.e_val = jnp.asarray(np.stack([_pad(p.e_val, (nT, kE)) for p in problems]))
-        self.pinv = jnp.asarray(np.stack([_pad(p.pinv, (nG, nT)) for p in problems]))
-        self.g_idx = jnp.asarray(np.stack([_pad(p.gamma, (nG,), pad_p) for p in problems]))
-        self.g_mask = jnp.asarray(np.stack([_pad(np.ones(p.gamma.size), (nG,)) for p in problems]))
-        self.s_mask = jnp.asarray(np.stack([
-            _pad(_distinct(np.asarray(sf.control_points).reshape(-1, 3)[p.gamma]), (nG,))
-            for sf, p in zip(surfaces, problems)]))
-        self.n_idx = jnp.asarray(np.stack([_pad(p.others, (nO,), pad_p) for p in problems]))
-        self.n_mask = jnp.asarray(np.stack([_pad(np.ones(p.others.size), (nO,)) for p in problems]))
-        # the linear part as dense matrices: dG = G dP + H dQ[q_idx] (see _repair_face)
-        used = [np.unique(p.e_idx[p.e_val != 0]) for p in problems]
-        nQ = max(max(u.size for u in used), 1)
-        G, H, q_idx, S_g, S_n = [], [], [], [], []
-        for p, u in zip(problems, used):
-            t = p.r_idx.shape[0]
-            R = np.zeros((t, nP))
-            np.add.at(R, (np.repeat(np.arange(t), p.r_idx.shape[1]), p.r_idx.ravel()), p.r_val.ravel())
-            local = np.searchsorted(u, p.e_idx)
-            E = np.zeros((t, nQ))
-            keep = p.e_val != 0
-            np.add.at(E, (np.nonzero(keep)[0], local[keep]), p.e_val[keep])
-            G.append(_pad(-(p.pinv @ R), (nG, nP)))
-            H.append(_pad(p.pinv @ E, (nG, nQ)))
-            q_idx.append(_pad(u, (nQ,), n_edge_points))
-            sg = np.zeros((nP, nG))
-            sg[p.gamma, np.arange(p.gamma.size)] = 1.0
-            sn = np.zeros((nP, nO))
-            sn[p.others, np.arange(p.others.size)] = 1.0
-            S_g.append(sg)
-            S_n.append(sn)
-        self.G, self.H = jnp.asarray(np.stack(G)), jnp.asarray(np.stack(H))
-        self.q_idx = jnp.asarray(np.stack(q_idx))
-        self.S_g, self.S_n = jnp.asarray(np.stack(S_g)), jnp.asarray(np.stack(S_n))
-        self.faces = tuple(faces)
-
-
 class G0Repair(eqx.Module):
     """G0 repair of morphed B-Reps, built once on the reference model.
 
@@ -404,7 +153,12 @@ class G0Repair(eqx.Module):
         per_cell: test points per knot cell of the face crossed by a p-curve.
         newton_steps: Gauss-Newton steps refining the p-curve parameters.
         lead: trimmed faces that lead the edges they share with untrimmed
-            faces (face numbers or a predicate; None: none), for trimming
+            faces (face numbers or a predicate; None: none; ``"auto"``, the
+            default: when the other settings leave the trial morph's gaps
+            above ``tolerance``, try the faces `auto_lead` finds -- trimmed,
+            with tangent corners in their loops, whose neighbours are
+            deformable and untrimmed along the shared edges -- and keep
+            them if they close it better; `report` says), for trimming
             loops with tangent corners such as a filleted box's top (see
             `jaxmorph.repair._lead`): the edge becomes the least-squares fit
             of the morphed lead face along its p-curve and the untrimmed
@@ -551,13 +305,13 @@ class G0Repair(eqx.Module):
                  max_rounds: int = 4, max_control_points: int = 2000, per_span: int = 4,
                  n_arc: int = 24, per_cell: int = 4,
                  newton_steps: int = 3, rcond: float | None = None, gamma: str = "auto",
-                 lead=None, lead_edge_spans: int = 32, lead_face_spans: int = 16,
+                 lead="auto", lead_edge_spans: int = 32, lead_face_spans: int = 16,
                  max_correction: float = 10.0, on_error: str = "raise", on_fold: str = "warn"):
         if not isinstance(reference, BRep):
             raise ValueError(f"reference must be a BRep, got {type(reference).__name__}")
         if not tolerance > 0 or not gap_scale > 0:
             raise ValueError(f"tolerance and gap_scale must be positive, got {tolerance}, {gap_scale}")
-        if gamma == "auto":
+        if gamma == "auto" or (isinstance(lead, str) and lead == "auto"):
             options = dict(deformable=deformable, tolerance=tolerance, fixed=fixed,
                            gap_scale=gap_scale, refine=refine, min_degree=min_degree,
                            max_rounds=max_rounds, max_control_points=max_control_points,
@@ -565,7 +319,7 @@ class G0Repair(eqx.Module):
                            newton_steps=newton_steps, rcond=rcond, lead=lead,
                            lead_edge_spans=lead_edge_spans, lead_face_spans=lead_face_spans,
                            max_correction=max_correction, on_error=on_error, on_fold=on_fold)
-            chosen_repair, report = _choose_gamma(reference, options)
+            chosen_repair, report = _choose(type(self), reference, options, gamma)
             for field in dataclasses.fields(self):
                 setattr(self, field.name, getattr(chosen_repair, field.name))
             self.report = report
@@ -584,20 +338,7 @@ class G0Repair(eqx.Module):
             raise ValueError(f"on_error must be one of {list(ON_ERROR)}, got {on_error!r}")
         if on_fold not in ON_ERROR:
             raise ValueError(f"on_fold must be one of {list(ON_ERROR)}, got {on_fold!r}")
-        chosen = select_deformable(reference, deformable)
-        junctions: tuple[int, ...] = ()
-        if fixed is not None:
-            kept = select_fixed(reference, fixed)
-            if not kept:
-                raise ValueError("fixed: no face selected (None: no junctions)")
-            both = sorted(set(kept) & set(chosen))
-            if deformable is not None and both:
-                raise ValueError(f"fixed: faces {both} are also deformable")
-            chosen = tuple(f for f in chosen if f not in kept)
-            junctions = junction_edges(reference, kept)
-            if not junctions:
-                raise ValueError("fixed: no edge joins a fixed face to a deformable face")
-        shared = set(reference.shared_edges()) - set(junctions)
+        chosen, junctions, shared = _selection(reference, deformable, fixed)
         lead_faces: tuple[int, ...] = ()
         no_refine: set[int] = set()
         if lead is not None:
@@ -682,7 +423,7 @@ class G0Repair(eqx.Module):
         self.edges = edges
         self.junction_edges = junctions
         self.left_to_retrim = tuple(left)
-        self.report = G0Report(report, gamma, f"gamma={gamma!r} was asked for")
+        self.report = G0Report(report, gamma, f"gamma={gamma!r} was asked for", (), lead_faces)
         self.ranks = tuple(p.rank for p in problems)
         self.n_test_points = tuple(p.r_idx.shape[0] for p in problems)
         self.tolerance = float(tolerance)
@@ -855,153 +596,3 @@ class G0Repair(eqx.Module):
 
 
 # -- choosing the Gamma mode ---------------------------------------------------------------
-
-
-class G0Report(tuple):
-    """`G0Repair.report`: one `FaceRefinement` per refined face (it is that tuple), plus what the
-    repair chose and why.
-
-    Attributes:
-        gamma: the Gamma mode used (``"mean"`` or ``"weighted"``).
-        reason: one sentence: asked for, or what the trial morphs measured.
-        trials: per mode tried with ``gamma="auto"``, ``(gamma, gap, correction)``: the largest
-            gap the trial morphs left beyond the reference's own (a fraction of the reference
-            diagonal) and the largest correction as a multiple of the trial morph's move.
-    """
-
-    def __new__(cls, refinements=(), gamma: str = "mean", reason: str = "", trials=()):
-        out = super().__new__(cls, refinements)
-        out.gamma, out.reason, out.trials = gamma, reason, tuple(trials)
-        return out
-
-    def __reduce__(self):
-        return (G0Report, (tuple(self), self.gamma, self.reason, self.trials))
-
-    def __repr__(self) -> str:
-        return f"G0Report(gamma={self.gamma!r}, reason={self.reason!r}, faces={tuple.__repr__(self)})"
-
-
-#: The trial morphs of ``gamma="auto"``: a global inverse-multiquadric field (sigma half the
-#: diagonal) plus a local Wendland-C2 one (sigma an eighth of it) with a handle on each repaired
-#: edge, each part moving up to ``gap_scale`` of the diagonal.  Local moves at the edges matter: on
-#: the fused wing-body, a smooth global field alone was closed 30-50x better than a morph of 12
-#: local handles.  A seeded draw: the choice is reproducible.
-TRIAL_SEED = 20261224
-
-
-def _trial_fields(reference: BRep, faces, edges, move: float):
-    """The trial displacement field (host NumPy: no compiles), each part scaled to ``move``; the
-    local part has a handle at a control point of each of ``edges`` (where gaps open)."""
-    lo, hi = (np.asarray(a, dtype=np.float64) for a in reference.bounding_box())
-    diagonal = float(np.linalg.norm(hi - lo))
-    rng = np.random.default_rng(TRIAL_SEED)
-    points = np.concatenate([np.asarray(reference.faces[f].surface.control_points).reshape(-1, 3)
-                             for f in faces])
-
-    def imq(q):
-        return 1.0 / np.sqrt(1.0 + q * q)
-
-    def wendland_c2(q):
-        return np.where(q < 1.0, np.clip(1.0 - q, 0.0, None) ** 4 * (1.0 + 4.0 * q), 0.0)
-
-    parts = []
-    on_edges = [np.asarray(reference.edges[e].curve.control_points) for e in edges]
-    on_edges = np.stack([q[rng.integers(q.shape[0])] for q in on_edges]) if on_edges else points[:1]
-    for phi, sigma in ((imq, 0.5), (wendland_c2, 1.0 / 8.0)):
-        if phi is imq:
-            centres = lo + rng.uniform(0.0, 1.0, (8, 3)) * (hi - lo)
-        else:
-            centres = on_edges
-        weights = rng.standard_normal((centres.shape[0], 3))
-        part = (phi, centres, weights, sigma * diagonal)
-        size = float(np.max(np.abs(_field_part(part, points))))
-        parts.append((phi, centres, weights * (move / max(size, 1e-300)), sigma * diagonal))
-    return lambda x: sum(_field_part(part, x) for part in parts)
-
-
-def _field_part(part, x):
-    phi, centres, weights, sigma = part
-    x = np.asarray(x, dtype=np.float64)
-    q = np.sqrt(((x[:, None, :] - centres[None]) ** 2).sum(-1)) / sigma
-    return phi(q) @ weights
-
-
-def _trial_morph(brep: BRep, faces, field) -> BRep:
-    """``brep`` with the faces' control points, their edges' curves and vertices moved by
-    ``field`` (what `jaxmorph.morph_brep` does with an RBF morph)."""
-    faces = tuple(faces)
-    edges = sorted({co.edge for f in faces for loop in brep.faces[f].loops for co in loop.coedges})
-    surfaces = list(fc.surface for fc in brep.faces)
-    for f in faces:
-        s = surfaces[f]
-        P = np.asarray(s.control_points).reshape(-1, 3)
-        surfaces[f] = NurbsSurface(jnp.asarray((P + field(P)).reshape(s.control_points.shape)),
-                                   s.knots_u, s.knots_v, s.degree_u, s.degree_v, s.weights)
-    new_edges = list(brep.edges)
-    for e in edges:
-        c = brep.edges[e].curve
-        if c is None:
-            continue
-        Q = np.asarray(c.control_points)
-        new_edges[e] = eqx.tree_at(lambda ed: ed.curve, brep.edges[e],
-                                   NurbsCurve(jnp.asarray(Q + field(Q)), c.knots, c.degree, c.weights))
-    vertices = np.asarray(brep.vertices).copy()
-    used = sorted({v for e in edges for v in brep.edges[e].vertices})
-    if used:
-        vertices[used] += field(vertices[used])
-    out = brep.with_surfaces(surfaces)
-    return eqx.tree_at(lambda b: (b.edges, b.vertices), out, (tuple(new_edges), jnp.asarray(vertices)))
-
-
-def _trial(repair: G0Repair, deformable, move: float) -> tuple[float, float]:
-    """``(gap, correction)`` of ``repair`` on the trial morph: its largest G0 gap on the repaired
-    edges (those between deformable faces) beyond the reference's own (fraction of the diagonal) and
-    its largest correction over the morph's largest move."""
-    if not repair.faces:
-        return 0.0, 0.0
-    own = {e.edge: e.g0 for e in continuity(repair.reference).edges}
-    closable = set(repair.edges) - set(repair.open_edges)  # open edges cannot close (a warning)
-    moved = _trial_morph(repair.reference, deformable,
-                         _trial_fields(repair.reference, deformable, sorted(closable), move))
-    out, corrections = eqx.filter_jit(type(repair).repair)(repair, moved)  # one compile
-    gaps = [max(e.g0 - own.get(e.edge, 0.0), 0.0) for e in continuity(out).edges
-            if e.edge in closable]
-    morph = float(corrections.morph)
-    ratio = float(np.max(np.asarray(corrections.correction))) / morph if morph > 0 else 0.0
-    return (max(gaps) if gaps else 0.0) / repair.diagonal, ratio
-
-
-def _choose_gamma(reference: BRep, options: dict) -> tuple[G0Repair, G0Report]:
-    """``gamma="auto"``: build the paper's mode (``"mean"``); keep it when the trial morph closes
-    to ``tolerance`` within ``max_correction``; otherwise also build ``"weighted"`` and keep
-    whichever leaves the smaller gap among those within bounds (the smaller correction when both
-    reach the tolerance)."""
-    tolerance, bound = options["tolerance"], options["max_correction"]
-    move = options["gap_scale"] * float(reference.diagonal())
-    deformable = set(select_deformable(reference, options["deformable"]))
-    deformable -= set(select_fixed(reference, options["fixed"]))
-    trials, built = [], {}
-    for k, gamma in enumerate(GAMMA_MODES):
-        with warnings.catch_warnings():
-            if k:  # the second build repeats the first one's warnings
-                warnings.simplefilter("ignore")
-            built[gamma] = G0Repair(reference, gamma=gamma, **options)
-        gap, ratio = _trial(built[gamma], sorted(deformable), move)
-        trials.append((gamma, gap, ratio))
-        if gamma == "mean" and gap <= tolerance and ratio <= bound:
-            break
-    within = [t for t in trials if t[2] <= bound] or trials
-    reached = [t for t in within if t[1] <= tolerance]
-    best = min(reached, key=lambda t: t[2]) if reached else min(within, key=lambda t: t[1])
-    shown = "; ".join(f"{g}: gap {gap:.1e} of the diagonal, correction {r:.2g}x the morph"
-                      for g, gap, r in trials)
-    if best[0] == "mean" and len(trials) == 1:
-        why = "the paper's Gamma closed the trial morph to the tolerance"
-    elif reached:
-        why = "it reached the tolerance with the smaller correction"
-    else:
-        why = "no mode reached the tolerance; it left the smaller gap" + (
-            "" if within is not trials else " (every mode corrected beyond max_correction)")
-    chosen = built[best[0]]
-    return chosen, G0Report(tuple(chosen.report), best[0],
-                            f"gamma='auto' chose {best[0]!r}: {why} ({shown})", trials)

@@ -75,7 +75,7 @@ def solve_small(a: Array, b: Array) -> Array:
     LAPACK call: jaxlib's CPU LAPACK kernels split a batched solve over
     XLA's intra-op thread pool and wait for the pieces, and two such kernels
     running at once can wait forever (seen as a hang in
-    ``block_until_ready``; see `jaxmorph.repair._g0`).  The elimination and
+    ``block_until_ready``; see `jaxmorph.repair._g0_kernels`).  The elimination and
     the back substitution are loops (``lax.fori_loop``) whose row swaps are
     one-hot products, which compiles faster than unrolled steps with gathers:
     the stator's re-trimming program took 15.5 s to compile this way, 19.4 s

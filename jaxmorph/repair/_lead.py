@@ -48,7 +48,12 @@ from ._setup import _insert_values
 
 _MIN_GAP = 1e-6  # knots closer than this (of the domain) to one already there are not added
 
-__all__ = ["Lead", "LeadEdge", "LeadFollower", "lead_plan", "refine_for_lead"]
+#: A corner of a trimming loop is *tangent* when its two edges leave the vertex in opposite
+#: directions to within this angle (radians): the edges continue each other smoothly.
+TANGENT_ANGLE = float(np.radians(1.0))
+
+__all__ = ["Lead", "LeadEdge", "LeadFollower", "TANGENT_ANGLE", "auto_lead", "lead_plan", "refine_for_lead",
+           "tangent_corners"]
 
 
 @dataclass(frozen=True)
@@ -119,6 +124,62 @@ def _lead_edges(brep: BRep, lead: tuple[int, ...], shared: set[int], junctions: 
                                      "neighbours are untrimmed there)")
                 out[e] = (f, g, direction, flipped)
     return out
+
+
+def _coedge_ends(brep: BRep, f: int, co) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(points (2, 3), directions (2, 3))`` at the two ends of a coedge's p-curve, each direction
+    the unit 3-D tangent pointing *into* the curve from that end; None for a degenerate edge."""
+    if brep.edges[co.edge].degenerate:
+        return None
+    from ..nurbs import curve_derivatives_numpy, surface_derivatives_numpy
+
+    pc = co.pcurve
+    lo, hi = float(pc.knots[pc.degree]), float(pc.knots[-pc.degree - 1])
+    c = curve_derivatives_numpy(pc, np.array([lo, hi]), 1)  # (2, 2, 2): value, d/dt in (u, v)
+    d = surface_derivatives_numpy(brep.faces[f].surface, c[:, 0, 0], c[:, 0, 1], 1)
+    tangent = d[:, 1, 0] * c[:, 1, 0:1] + d[:, 0, 1] * c[:, 1, 1:2]
+    size = np.linalg.norm(tangent, axis=1)
+    if not np.all(size > 0):
+        return None
+    tangent = tangent / size[:, None]
+    return d[:, 0, 0], np.stack([tangent[0], -tangent[1]])
+
+
+def tangent_corners(brep: BRep, f: int) -> int:
+    """How many vertices of face ``f``'s trimming loops are tangent corners: the two coedges
+    meeting there leave it in opposite directions (within `TANGENT_ANGLE`), as where a fillet
+    arc meets a straight side on a filleted box's top."""
+    count = 0
+    for loop in brep.faces[f].loops:
+        ends = [e for e in (_coedge_ends(brep, f, co) for co in loop.coedges) if e is not None]
+        if len(ends) < 2:
+            continue
+        for k in range(len(ends)):
+            (pa, ta), (pb, tb) = ends[k], ends[(k + 1) % len(ends)]
+            gaps = np.linalg.norm(pa[:, None] - pb[None], axis=2)  # which ends meet
+            i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+            if float(np.dot(ta[i], tb[j])) < -np.cos(TANGENT_ANGLE):
+                count += 1
+    return count
+
+
+def auto_lead(brep: BRep, chosen, shared: set[int], junctions: set[int]) -> tuple[int, ...]:
+    """``lead="auto"``: the deformable faces to lead their edges -- trimmed faces with tangent
+    corners in their loops whose every shared edge (none a junction) meets a deformable face that
+    is untrimmed along it (what `refine_for_lead` needs).  Empty when no face qualifies."""
+    chosen = set(chosen)
+    out = []
+    for f in sorted(chosen):
+        edges = {co.edge for loop in brep.faces[f].loops for co in loop.coedges}
+        if edges & junctions or not tangent_corners(brep, f):
+            continue
+        try:
+            led = _lead_edges(brep, (f,), shared, junctions)
+        except ValueError:
+            continue
+        if led and all(g in chosen for _, g, _, _ in led.values()):
+            out.append(f)
+    return tuple(out)
 
 
 def refine_for_lead(brep: BRep, lead: tuple[int, ...], shared: set[int], junctions: set[int],

@@ -498,3 +498,21 @@ def refine_face(brep: BRep, face: int, *, reduction: float, min_degree: int, max
                                    (surface.degree_u, surface.degree_v)),
                             new_u, new_v, (n0, n1), (ratio0, ratio), change, gamma)
     return surface, report
+
+
+def _selection(reference: BRep, deformable, fixed) -> tuple[tuple[int, ...], tuple[int, ...], set[int]]:
+    """``(deformable faces, junction edges, shared edges other than junctions)``."""
+    chosen = select_deformable(reference, deformable)
+    junctions: tuple[int, ...] = ()
+    if fixed is not None:
+        kept = select_fixed(reference, fixed)
+        if not kept:
+            raise ValueError("fixed: no face selected (None: no junctions)")
+        both = sorted(set(kept) & set(chosen))
+        if deformable is not None and both:
+            raise ValueError(f"fixed: faces {both} are also deformable")
+        chosen = tuple(f for f in chosen if f not in kept)
+        junctions = junction_edges(reference, kept)
+        if not junctions:
+            raise ValueError("fixed: no edge joins a fixed face to a deformable face")
+    return chosen, junctions, set(reference.shared_edges()) - set(junctions)
