@@ -245,3 +245,17 @@ def test_a_face_that_folds_over_is_refused(forced):
         g0.check(corrections, brep=folded, on_fold="raise")
     with pytest.warns(UserWarning, match=rf"face {cap} folds over"):
         assert len(g0.check(corrections, brep=folded)) == 1
+
+
+def test_auto_choice_rule():
+    """`gamma="auto"`'s rule on trial figures ``(setting, gap, correction)``: within max_correction
+    first; of those the least correction among the ones reaching the tolerance, else the least gap;
+    when every setting over-corrects, the least correction (the real ONERA M6 domain's trial: "mean"
+    67x, "weighted" 380x: the smaller gap would have picked the one that then corrected a real morph
+    by 170x and raised)."""
+    from jaxmorph.repair._g0_choice import _best
+
+    assert _best([("mean", 5e-8, 2.0), ("weighted", 1e-8, 3.0)], 1e-7, 10.0)[0] == "mean"
+    assert _best([("mean", 5e-7, 2.0), ("weighted", 1e-8, 3.0)], 1e-7, 10.0)[0] == "weighted"
+    assert _best([("mean", 5e-7, 2.0), ("weighted", 1e-7 / 2, 30.0)], 1e-7, 10.0)[0] == "mean"
+    assert _best([("mean", 2.5e-6, 67.0), ("weighted", 2.4e-6, 380.0)], 1e-7, 10.0)[0] == "mean"

@@ -76,21 +76,25 @@ class G0Report(tuple):
 
 
 #: The trial morphs of ``gamma="auto"``: a global inverse-multiquadric field (sigma half the
-#: diagonal) plus a local Wendland-C2 one (sigma an eighth of it) with a handle on each repaired
-#: edge, each part moving up to ``gap_scale`` of the diagonal.  Local moves at the edges matter: on
-#: the fused wing-body, a smooth global field alone was closed 30-50x better than a morph of 12
-#: local handles.  A seeded draw: the choice is reproducible.
+#: diagonal of the deformable faces' box) plus a local Wendland-C2 one (sigma an eighth of it) with
+#: a handle on each repaired edge, each part moving up to ``gap_scale`` of that diagonal.  Local
+#: moves at the edges matter: on the fused wing-body, a smooth global field alone was closed 30-50x
+#: better than a morph of 12 local handles.  The deformable faces' box, not the model's: in the
+#: UGAWG ONERA M6 domain (a 1.5 mm wing in a 310 mm farfield) fields on the model's scale moved the
+#: wing nearly rigidly, "mean" closed them to 1.9e-8 and a real morph of the wing to 9.6e-7 only.
+#: A seeded draw: the choice is reproducible.
 TRIAL_SEED = 20261224
 
 
 def _trial_fields(reference: BRep, faces, edges, move: float):
     """The trial displacement field (host NumPy: no compiles), each part scaled to ``move``; the
-    local part has a handle at a control point of each of ``edges`` (where gaps open)."""
-    lo, hi = (np.asarray(a, dtype=np.float64) for a in reference.bounding_box())
-    diagonal = float(np.linalg.norm(hi - lo))
+    local part has a handle at a control point of each of ``edges`` (where gaps open); both on the
+    scale of the box of ``faces`` (the deformable ones)."""
     rng = np.random.default_rng(TRIAL_SEED)
     points = np.concatenate([np.asarray(reference.faces[f].surface.control_points).reshape(-1, 3)
                              for f in faces])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    diagonal = float(np.linalg.norm(hi - lo))
 
     def imq(q):
         return 1.0 / np.sqrt(1.0 + q * q)
@@ -165,6 +169,17 @@ def _trial(repair, deformable, move: float) -> tuple[float, float]:
     return (max(gaps) if gaps else 0.0) / repair.diagonal, ratio
 
 
+def _best(trials, tolerance: float, bound: float):
+    """The trial ``(setting, gap, correction)`` to keep: among those within ``bound``, the smallest
+    correction of those reaching ``tolerance``, else the smallest gap; none within: the smallest
+    correction (a real morph may then stay within bounds)."""
+    within = [t for t in trials if t[2] <= bound]
+    reached = [t for t in within if t[1] <= tolerance]
+    if reached:
+        return min(reached, key=lambda t: t[2])
+    return min(within, key=lambda t: t[1]) if within else min(trials, key=lambda t: t[2])
+
+
 def _choose(cls, reference: BRep, options: dict, gamma: str) -> tuple[eqx.Module, G0Report]:
     """``gamma="auto"`` and / or ``lead="auto"``: build `G0Repair` (``cls``) with settings tried
     on the trial morph.
@@ -178,8 +193,10 @@ def _choose(cls, reference: BRep, options: dict, gamma: str) -> tuple[eqx.Module
     options = dict(options)
     lead = options.pop("lead")
     tolerance, bound = options["tolerance"], options["max_correction"]
-    move = options["gap_scale"] * float(reference.diagonal)
     chosen, junctions, shared = _selection(reference, options["deformable"], options["fixed"])
+    points = np.concatenate([np.asarray(reference.faces[f].surface.control_points).reshape(-1, 3)
+                             for f in chosen]) if chosen else np.zeros((1, 3))
+    move = options["gap_scale"] * float(np.linalg.norm(np.ptp(points, axis=0)))  # the faces' scale
     candidates = auto_lead(reference, chosen, shared, set(junctions)) if lead == "auto" else ()
     fixed_lead = None if lead == "auto" else lead
     gammas = GAMMA_MODES if gamma == "auto" else (gamma,)
@@ -202,24 +219,25 @@ def _choose(cls, reference: BRep, options: dict, gamma: str) -> tuple[eqx.Module
         if attempt(mode, mode, fixed_lead, k > 0) and mode == "mean":
             break
     if candidates and not any(g <= tolerance and r <= bound for _, g, r in trials):
-        within = [t for t in trials if t[2] <= bound] or trials
-        mode = leads[min(within, key=lambda t: t[1])[0]][0]
+        mode = leads[_best(trials, tolerance, bound)[0]][0]
         try:
             attempt(f"{mode}, lead {list(candidates)}", mode, candidates, True)
         except ValueError:  # the plan cannot lead them after all: keep what was built
             pass
-    within = [t for t in trials if t[2] <= bound] or trials
+    best = _best(trials, tolerance, bound)
+    within = [t for t in trials if t[2] <= bound]
     reached = [t for t in within if t[1] <= tolerance]
-    best = min(reached, key=lambda t: t[2]) if reached else min(within, key=lambda t: t[1])
     shown = "; ".join(f"{label}: gap {gap:.1e} of the diagonal, correction {r:.2g}x the morph"
                       for label, gap, r in trials)
     if best[0] == "mean" and len(trials) == 1:
         why = "the paper's Gamma closed the trial morph to the tolerance"
     elif reached:
         why = "it reached the tolerance" + (" with the smaller correction" if len(reached) > 1 else "")
+    elif within:
+        why = "no setting reached the tolerance; it left the smaller gap"
     else:
-        why = "no setting reached the tolerance; it left the smaller gap" + (
-            "" if within is not trials else " (every setting corrected beyond max_correction)")
+        why = ("every setting corrected the trial beyond max_correction; it corrected least (morphs "
+               "as local as the trial's may raise RepairError)")
     mode, lead_faces = leads[best[0]]
     repair = built[best[0]]
     asked = "gamma='auto'" if gamma == "auto" else f"gamma={gamma!r}, lead='auto'"
