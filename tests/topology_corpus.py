@@ -34,7 +34,7 @@ p-curves), and (e), (g) are refused (the junction crosses the fixed face's
 seam, so a seam edge of the fixed face ends at a junction vertex: the
 vertex would have to stay on that seam, a condition on the fixed face's
 parameters that the intersection solver does not take yet).
-``tests/corpus_pipeline.py`` runs every model through the pipeline.
+``benchmarks/bench_corpus.py`` runs every model through the pipeline (the README's table).
 
 A caution found while building (f): ``models.lofted_wing`` (a loft of closed
 two-edge section wires) is valid to ``BRepCheck_Analyzer`` while OCC's mass
