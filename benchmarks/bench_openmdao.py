@@ -39,13 +39,28 @@ jobs, 540 nodes, 3 designs; the G0 repair now refines the caps to bicubic
   (1,508 ms against 135 ms), next 6.7x.  The volume's backward pass
   transposed the per-node gathers into scatter-adds and differentiated the
   nodes' parameters along p-curves that never change without re-trimming;
-* now (`OutputSet` holds the leaves that do not depend on b constant; the
-  enclosed volume's derivatives come from dense tensor-product contractions
-  along the quadrature lines): thickness first 0.96x, next 0.52x; volume
-  first 4.4x (356 ms against 81 ms), next 0.78x (63 ms).  The first product
-  still linearizes the volume at b (its forward pass with residuals, about
-  3x its value); later products at the same b meet the target.  compute
-  matrix-free / dense 1.15.
+* then (`OutputSet` holds the leaves that do not depend on b constant; the
+  enclosed volume's derivatives from dense tensor-product contractions):
+  thickness first 0.96x, next 0.52x; volume first 4.4x (356 ms against
+  81 ms), next 0.78x (63 ms); compute matrix-free / dense 1.15.  Rerun just
+  before the next change: volume first 5.83x (434 ms against 74 ms), next
+  1.16x; compute 151 ms matrix-free, 123 ms dense.  The derivative rule
+  pushed instantiated zero tangents through the constant p-curves (the
+  basis functions' parameter derivatives), and the volume's linearization
+  was ~6x its value;
+* now (`jaxmorph.design.volume` with ``breaks``: values and gradients from a
+  per-span power form of the basis along the inner lines, coordinates
+  leading, in blocks of lines (XLA:CPU's one temporary buffer per call had
+  grown past glibc's 32 MB mmap threshold and was page-faulted afresh on
+  every call, 3-5x slower); the derivative rule computes each face's
+  gradient with respect to its perturbed leaves only, with the value, so the
+  linearization keeps control-point-sized gradients and the backward pass is
+  a scaling): thickness first 0.82x, next 0.47x; volume first 1.32x
+  (45.7 ms against 34.6 ms), next 0.16x (5.6 ms); first / full surface vjp
+  3.1.  compute 54 ms matrix-free, 38 ms dense (the volume's value is ~4x
+  faster than the gather evaluator's).  What the first product still pays:
+  the volume's value and gradient (about 1.7x its value alone) and the
+  morph's and repair's backward pass.
 
 OpenBLAS runs on one thread (see bench_sensitivity.py: its pool threads
 spin on a shared machine).

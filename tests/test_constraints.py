@@ -355,6 +355,47 @@ def test_volume_gradient(solids):
     assert err < 1e-8 * scale
 
 
+def test_volume_derivative_rule_is_autodiff(solids):
+    """The enclosed volume's derivative rule (per-face gradients run with the value) against
+    plain autodiff of the same quadrature, on the tube: rational cylinders and planar faces
+    with holes.  Every array leaf perturbed (control points, weights, p-curves) and the origin:
+    reverse and forward mode agree with autodiff to rounding, face by face."""
+    from jaxmorph.design._constraints_slab import _face_flux
+
+    tube = solids["tube"]
+    breaks = volume_breakpoints(tube)
+    arrays, static = eqx.partition(tube, eqx.is_inexact_array)
+    origin = jnp.asarray([0.3, -0.2, 0.5])
+    assert {f.surface.is_rational for f in tube.faces} == {True, False}
+
+    def rule(a, o):
+        return volume(eqx.combine(a, static), breaks=breaks, origin=o)
+
+    def plain(a, o):
+        model = eqx.combine(a, static)
+        return sum(_face_flux(f, fb, o) for f, fb in zip(model.faces, breaks)) / 3.0
+
+    g_rule, g_plain = (jax.jit(jax.grad(fn, argnums=(0, 1)))(arrays, origin) for fn in (rule, plain))
+    for rational in (True, False):
+        faces = [i for i, f in enumerate(tube.faces) if f.surface.is_rational == rational]
+        a = jax.tree_util.tree_leaves([g_rule[0].faces[i] for i in faces])
+        b = jax.tree_util.tree_leaves([g_plain[0].faces[i] for i in faces])
+        scale = max(float(jnp.abs(x).max()) for x in b)
+        err = max(float(jnp.abs(x - y).max()) for x, y in zip(a, b))
+        assert scale > 0 and err <= 1e-12 * scale, (rational, err, scale)
+    # dV/do vanishes for a closed surface (rounding only): against the control points' scale
+    assert float(jnp.abs(g_rule[1] - g_plain[1]).max()) <= 1e-12 * scale
+    rng = np.random.default_rng(1)
+    tangent = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=x.shape)), arrays)
+    t_o = jnp.asarray(rng.normal(size=3))
+    (v_rule, d_rule), (v_plain, d_plain) = (jax.jit(lambda a, o, fn=fn: jax.jvp(fn, (a, o), (tangent, t_o)))(
+        arrays, origin) for fn in (rule, plain))
+    assert abs(float(v_rule) / float(v_plain) - 1.0) <= 1e-14
+    scale = sum(float(jnp.vdot(jnp.abs(g), jnp.abs(t))) for g, t in
+                zip(jax.tree_util.tree_leaves(g_plain), jax.tree_util.tree_leaves((tangent, t_o))))
+    assert abs(float(d_rule) - float(d_plain)) <= 1e-12 * scale
+
+
 def test_volume_traced_pcurves_and_errors(solids):
     box = solids["box"]
     with pytest.warns(UserWarning, match="breaks=volume_breakpoints"):

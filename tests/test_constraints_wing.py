@@ -115,8 +115,9 @@ def test_volume_between_stations_derivatives(wing, slab_volume):
 
 
 def test_closed_volume_two_evaluators_agree(wing):
-    """The enclosed volume with ``breaks``: values from the gather evaluator, derivatives from the
-    dense tensor-product one; both against the closed-volume function of `_constraints`."""
+    """The enclosed volume with ``breaks`` (the tensor-product evaluator and its derivative rule)
+    against the closed-volume function of `_constraints` (the gather evaluator): same nodes, so
+    values and derivatives agree to rounding."""
     from jaxmorph.design._constraints import volume as gather_volume
 
     brep, _, bend, _ = wing
@@ -129,9 +130,9 @@ def test_closed_volume_two_evaluators_agree(wing):
         return gather_volume(_morphed(brep, bend, b), breaks=breaks)
 
     b = jnp.asarray(B)
-    assert float(jax.jit(f)(b)) == float(jax.jit(g)(b))
+    assert abs(float(jax.jit(f)(b)) / float(jax.jit(g)(b)) - 1.0) <= 1e-14
     value, _ = jax.jit(lambda b: jax.jvp(f, (b,), (b,)))(b)
-    assert abs(float(value) / float(jax.jit(g)(b)) - 1.0) <= 1e-14
+    assert float(value) == float(jax.jit(f)(b))  # the derivative rule's value is the evaluator's
     jf, jg = (np.asarray(jax.jit(jax.jacfwd(h))(b)) for h in (f, g))
     assert np.abs(jf - jg).max() <= 1e-13 * np.abs(jg).max()
     rf = np.asarray(jax.jit(jax.grad(f))(b))

@@ -28,11 +28,13 @@ polynomial (non-rational faces), so the quadrature is exact there.
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, ArrayLike, Float
 
 from ..brep import BRep
@@ -42,12 +44,12 @@ from ._constraints import (
     _coedge_breaks,
     _curve_d1,
     _default_breaks,
-    _dot,
     _HostCurve,
     _HostSurface,
     _inner_layout,
     _outer_points,
     _segment_nodes,
+    _spans,
 )
 from ._constraints import volume as _closed_volume
 from ._constraints_rows import _curve_rows, _from_rows, _rows_np, _rows_shapes
@@ -58,6 +60,7 @@ _SAMPLES = 8  # samples per inner span / p-curve interval for the station-crossi
 _ITERATIONS = 12  # root accuracy needed: ~1e-8 of a span (the error is quadratic in it)
 _INNER_CROSSINGS = 1  # crossings of each station searched along one inner quadrature line
 _OUTER_CROSSINGS = 2  # ... and along one p-curve
+_CHUNK_NODES = 32768  # quadrature nodes per block of lines (closed volume)
 
 
 def _axis(axis) -> np.ndarray:
@@ -236,48 +239,86 @@ def _inner_nodes(xp, line: np.ndarray, roots, a_in, xi: np.ndarray):
     return pts[:, :-1, None] + half[..., None] * (xp.asarray(xi) + 1.0), half
 
 
-def _line_derivatives(surface, outer: Array, inner: Array, inner_u: bool) -> tuple[Array, Array, Array]:
-    """``S, S_u, S_v`` at the points (inner[m, ...], outer[m]) (inner along u when ``inner_u``).
+@functools.lru_cache(maxsize=256)
+def _span_power_form(knots: tuple[float, ...], degree: int) -> np.ndarray:
+    """``(K, p + 1, n)``: on each non-empty span k (``_spans`` order) every basis function as a
+    polynomial in the local coordinate y = (u - a_k) / h_k in [0, 1] (a_k the span's start, h_k
+    its length): ``N_i(u) = sum_r C[k, r, i] y^r`` (Taylor at the start: exact polynomials)."""
+    ia, ib = _spans(knots, degree)
+    span, ders = _basis_ders_np(ia, knots, degree, degree)  # (K, p + 1 orders, p + 1) at the starts
+    r = np.arange(degree + 1)
+    scale = (ib - ia)[:, None] ** r / np.array([math.factorial(int(a)) for a in r])
+    out = np.zeros((ia.size, degree + 1, len(knots) - degree - 1))
+    for j in range(degree + 1):
+        out[np.arange(ia.size), :, span - degree + j] = ders[:, :, j] * scale
+    return out
 
-    Tensor-product contractions with dense basis rows: first the outer
-    direction once per line (``Q[m] = sum_j N_j(outer_m) P[:, j]``), then the
-    inner basis at each node.  Every step is a dense product, so the reverse
-    pass is one too (a gather of control points per node would transpose to
-    a scatter-add, many times slower on the CPU).
+
+def _line_derivatives(surface, outer: Array, lam: Array, xi: np.ndarray, inner_u: bool):
+    """``S, S_u, S_v``, each ``(3, M, K, n)`` (coordinate first), at the inner lines' Gauss nodes.
+
+    Line m runs at the outer parameter ``outer[m]``; on inner span k its nodes are
+    ``a_k + lam[m, k] (xi + 1) h_k / 2`` (``lam`` in [0, 1]: the covered part of the span).
+    The outer direction is contracted once per line (``Q[m] = sum_j N_j(outer_m) P[:, j]``),
+    then each span's basis in power form (`_span_power_form`) gives the line's polynomial
+    coefficients per span; scaled by powers of ``lam``, they meet the static powers of the
+    nodes' (xi + 1) / 2 in one more product.  Every contraction is a plain matrix product with
+    a static or a per-line factor, coordinates leading (contiguous blocks), so the reverse
+    pass is made of the same (a gather of control points per node would transpose to a
+    scatter-add, many times slower on the CPU; slices of a trailing coordinate axis to pads).
     """
     s = surface
-    cp = s.control_points
+    cp = jnp.moveaxis(s.control_points, -1, 0)  # (c, n_u, n_v)
     if s.weights is not None:
-        cp = jnp.concatenate([cp * s.weights[..., None], s.weights[..., None]], axis=-1)
+        cp = jnp.concatenate([cp * s.weights, s.weights[None]], axis=0)
     if not inner_u:
-        cp = jnp.swapaxes(cp, 0, 1)  # (n_inner, n_outer, c)
+        cp = jnp.swapaxes(cp, 1, 2)  # (c, n_inner, n_outer)
     k_in, p_in = (s.knots_u, s.degree_u) if inner_u else (s.knots_v, s.degree_v)
     k_out, p_out = (s.knots_v, s.degree_v) if inner_u else (s.knots_u, s.degree_u)
+    ia, ib = _spans(k_in, p_in)
     r_out = basis_derivatives(outer, k_out, p_out, 1)  # (M, 2, n_out)
-    q = jnp.einsum("mdj,ijc->mdic", r_out, cp)  # (M, 2, n_in, c)
-    r_in = basis_derivatives(inner, k_in, p_in, 1)  # (M, ..., 2, n_in)
-    extra = inner.ndim - 1
-    q = q.reshape(q.shape[:1] + (1,) * extra + q.shape[1:])
-    h = jnp.einsum("m...ei,m...dic->m...edc", r_in, q)  # [..., d_inner, d_outer, c]
-    h0, h_in, h_out = h[..., 0, 0, :], h[..., 1, 0, :], h[..., 0, 1, :]
+    form = jnp.asarray(_span_power_form(k_in, p_in))  # (K, p+1, n_in)
+    # the line's power-form coefficients per span: along the outer value and its derivative
+    c0 = jnp.einsum("kri,cmi->cmkr", form, jnp.einsum("mj,cij->cmi", r_out[:, 0], cp))
+    c1 = jnp.einsum("kri,cmi->cmkr", form, jnp.einsum("mj,cij->cmi", r_out[:, 1], cp))
+    powers = [jnp.ones_like(lam)]
+    for _ in range(p_in):
+        powers.append(powers[-1] * lam)
+    r = np.arange(p_in + 1)
+    lam_r = jnp.stack(powers, axis=-1)  # (M, K, p+1): lam^r
+    # d/du on span k: (1 / h_k) sum_r r C_r y^(r - 1), y = lam t
+    lam_s = jnp.stack([jnp.zeros_like(lam)] + [a * p for a, p in zip(r[1:], powers)], axis=-1)
+    lam_s = lam_s * jnp.asarray(1.0 / (ib - ia))[:, None]
+    t = 0.5 * (np.asarray(xi) + 1.0)  # node positions in the covered part, in [0, 1]
+    t_r = jnp.asarray(t[:, None] ** r)
+    t_s = jnp.asarray(np.concatenate([np.zeros((t.size, 1)), t[:, None] ** r[:-1]], axis=1))
+    h0 = jnp.einsum("cmkr,nr->cmkn", c0 * lam_r, t_r)
+    h_out = jnp.einsum("cmkr,nr->cmkn", c1 * lam_r, t_r)
+    h_in = jnp.einsum("cmkr,nr->cmkn", c0 * lam_s, t_s)
     if s.weights is not None:
-        w0, w_in, w_out = h0[..., 3:], h_in[..., 3:], h_out[..., 3:]
-        pt = h0[..., :3] / w0
-        h0, h_in, h_out = pt, (h_in[..., :3] - w_in * pt) / w0, (h_out[..., :3] - w_out * pt) / w0
+        w0, w_in, w_out = h0[3:], h_in[3:], h_out[3:]
+        pt = h0[:3] / w0
+        h0, h_in, h_out = pt, (h_in[:3] - w_in * pt) / w0, (h_out[:3] - w_out * pt) / w0
     return (h0, h_in, h_out) if inner_u else (h0, h_out, h_in)
 
 
-def _face_flux(face, breaks, origin: Array) -> Array:
-    r"""$\iint_D (S - o) \cdot (S_u \times S_v)\,du\,dv$ over the trimmed domain (as the closed
-    volume of `jaxmorph.design._constraints`, same nodes; surface values by `_line_derivatives`)."""
-    s = face.surface
-    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(s)
+def _triple(a, b, c):
+    """``a . (b x c)`` of coordinate-first arrays, written out (no stacking)."""
+    return (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+            + a[2] * (b[0] * c[1] - b[1] * c[0]))
+
+
+def _face_lines(surface, loops, breaks):
+    """The outer quadrature of a face's flux integral: per line m (a Gauss point of a p-curve)
+    its inner end ``a_in``, outer parameter ``a_out`` and weight (Gauss weight times
+    d(outer)/dt, signed by the coedge's direction); None for a face without p-curves."""
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(surface)
     outer_in, outer_out, w_out = [], [], []
-    for loop, lbreaks in zip(face.loops, breaks):
+    for loop, lbreaks in zip(loops, breaks):
         for co, cbreaks in zip(loop.coedges, lbreaks):
             pc = co.pcurve
             brk = _coedge_breaks(pc, cbreaks)
-            n = _outer_points(deg_in, deg_out, pc.degree, s.is_rational or pc.is_rational)
+            n = _outer_points(deg_in, deg_out, pc.degree, surface.is_rational or pc.is_rational)
             t, w = _segment_nodes(brk, n)
             uv, duv = _curve_d1(pc, t)
             sign = -1.0 if co.reversed else 1.0
@@ -285,43 +326,148 @@ def _face_flux(face, breaks, origin: Array) -> Array:
             outer_out.append(uv[:, c_out])
             w_out.append(sign * jnp.asarray(w) * duv[:, c_out])
     if not outer_in:
-        return jnp.zeros(())
-    a_in, a_out, wgt = jnp.concatenate(outer_in), jnp.concatenate(outer_out), jnp.concatenate(w_out)
+        return None
+    return jnp.concatenate(outer_in), jnp.concatenate(outer_out), jnp.concatenate(w_out)
+
+
+def _lines_flux(surface, lines, origin: Array) -> Array:
+    r"""$\sum_m w_m \int_{u_0}^{a_m} (S - o) \cdot (S_u \times S_v)\,du$ over the given lines
+    (`_face_lines`; inner along v: minus the same with u and v swapped, Green's theorem)."""
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(surface)
+    a_in, a_out, wgt = lines
     ia_, ib_ = jnp.asarray(ia), jnp.asarray(ib)
     c = jnp.clip(a_in[:, None], ia_, ib_)  # (M, K)
     half = 0.5 * (c - ia_)
-    x_in = ia_[:, None] + half[..., None] * (jnp.asarray(xi) + 1.0)  # (M, K, n)
-    pos, d_u, d_v = _line_derivatives(s, a_out, x_in, inner_u)
-    f = _dot(pos - origin, jnp.cross(d_u, d_v))
+    pos, d_u, d_v = _line_derivatives(surface, a_out, 2.0 * half / (ib_ - ia_), xi, inner_u)
+    f = _triple(pos - origin[:, None, None, None], d_u, d_v)  # (M, K, n)
     inner = jnp.sum(f * jnp.asarray(wi) * half[..., None], axis=(1, 2))
     flux = jnp.sum(inner * wgt)
     return flux if inner_u else -flux
 
 
+def _chunks(surface, lines):
+    """The lines in blocks of about `_CHUNK_NODES` quadrature nodes, ``(blocks, size)`` each; the
+    last block is padded with copies of the last line at zero weight (contributes exact zeros)."""
+    inner_u, ia, ib, deg_in, deg_out, xi, wi, c_in, c_out = _inner_layout(surface)
+    m = lines[0].shape[0]
+    size = max(1, min(m, _CHUNK_NODES // (ia.size * xi.size)))
+    blocks = -(-m // size)
+    pad = blocks * size - m
+    a_in, a_out, wgt = lines
+    padded = (jnp.pad(a_in, (0, pad), mode="edge"), jnp.pad(a_out, (0, pad), mode="edge"),
+              jnp.pad(wgt, (0, pad)))
+    return tuple(x.reshape(blocks, size) for x in padded), m
+
+
+def _face_flux(face, breaks, origin: Array) -> Array:
+    r"""$\pm\iint_D (S - o) \cdot (S_u \times S_v)\,du\,dv$ over the trimmed domain (the closed
+    volume's nodes of `jaxmorph.design._constraints`, surface values by `_line_derivatives`),
+    minus for a reversed face.  A scan over blocks of lines: XLA:CPU allocates one temporary
+    buffer per call, and past glibc's 32 MB mmap threshold every call page-faulted it afresh
+    (the two refined caps of the demo wing in one program: 49 MB, 3-5x slower)."""
+    lines = _face_lines(face.surface, face.loops, breaks)
+    if lines is None:
+        return jnp.zeros(())
+    chunks, _ = _chunks(face.surface, lines)
+    total, _ = lax.scan(lambda acc, ch: (acc + _lines_flux(face.surface, ch, origin), None), jnp.zeros(()),
+                        chunks)
+    return -total if face.reversed else total
+
+
 def _closed_volume_fast(brep: BRep, breaks, origin) -> Array:
-    """The closed volume: values by the gather evaluator (`jaxmorph.design._constraints`, fast
-    forward), derivatives by the dense tensor-product one (`_line_derivatives`, fast reverse)."""
+    """The closed volume by the tensor-product evaluator (`_face_flux`), derivatives by
+    `_closed_dual`'s rule."""
     return _closed_dual(breaks, brep, origin)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def _closed_dual(breaks, brep: BRep, origin: Array) -> Array:
-    return _closed_volume(brep, breaks=breaks, origin=origin, check_closed=False)
-
-
-@_closed_dual.defjvp
-def _closed_dual_jvp(breaks, primals, tangents):
-    # value and tangent from the dense evaluator (the same volume up to rounding): linearizing
-    # then runs one forward pass, not two
-    return jax.jvp(lambda b, o: _closed_volume_dense(b, breaks, o), primals, tangents)
-
-
-def _closed_volume_dense(brep: BRep, breaks, origin) -> Array:
     total = jnp.zeros(())
     for face, fbreaks in zip(brep.faces, breaks):
-        flux = _face_flux(face, fbreaks, origin)
-        total = total + (-flux if face.reversed else flux)
+        total = total + _face_flux(face, fbreaks, origin)
     return total / 3.0
+
+
+def _live(tree, tangent):
+    """``(leaves, treedef, tangents, live)``: a pytree's leaves, their tangents and the indices of
+    the perturbed ones (not symbolic zeros)."""
+    flat, treedef = jax.tree_util.tree_flatten(tree)
+    flat_t = jax.tree_util.tree_leaves(tangent, is_leaf=lambda t: isinstance(t, SymbolicZero))
+    return flat, treedef, flat_t, [i for i, t in enumerate(flat_t) if not isinstance(t, SymbolicZero)]
+
+
+def _rebuild(flat, treedef, live, xs):
+    leaves = list(flat)
+    for i, x in zip(live, xs):
+        leaves[i] = x
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def _face_gradient(face, t_face, fbreaks, origin, t_origin):
+    """A face's flux and its tangent for ``t_face`` and ``t_origin`` (None: not perturbed), from
+    the flux's gradient with respect to the perturbed leaves, one block of lines at a time."""
+    origin_live = t_origin is not None
+    s_flat, s_def, s_t, s_live = _live(face.surface, t_face.surface)
+    l_flat, l_def, l_t, l_live = _live(face.loops, t_face.loops)
+    surface = face.surface
+    if l_live:  # the p-curves move (re-trimming): the lines' parameters carry derivatives too
+        lines, pull_lines = jax.vjp(
+            lambda xs: _face_lines(surface, _rebuild(l_flat, l_def, l_live, xs), fbreaks),
+            [l_flat[i] for i in l_live])
+    else:
+        lines = _face_lines(surface, face.loops, fbreaks)
+    if lines is None:
+        return jnp.zeros(()), None
+    chunks, m = _chunks(surface, lines)
+    sign = -1.0 if face.reversed else 1.0
+    xs = [s_flat[i] for i in s_live]
+
+    def flux(wrt, ch):
+        sx, o, ch_live = wrt
+        surf = _rebuild(s_flat, s_def, s_live, sx)
+        return sign * _lines_flux(surf, ch if ch_live is None else ch_live, origin if o is None else o)
+
+    def block(acc, ch):
+        wrt = (xs, origin if origin_live else None, ch if l_live else None)
+        value, g = jax.value_and_grad(flux)(wrt, ch)
+        return (acc[0] + value, jax.tree_util.tree_map(jnp.add, acc[1], g[:2])), g[2]
+
+    zero = (xs, origin if origin_live else None)
+    init = (jnp.zeros(()), jax.tree_util.tree_map(jnp.zeros_like, zero))
+    (value, (g_s, g_o)), g_lines = lax.scan(block, init, chunks)
+    tangent = sum((jnp.vdot(g, s_t[i]) for g, i in zip(g_s, s_live)), jnp.zeros(()))
+    if origin_live:
+        tangent = tangent + jnp.vdot(g_o, t_origin)
+    if l_live:
+        g_l = pull_lines(tuple(g.reshape(-1)[:m] for g in g_lines))[0]
+        tangent = tangent + sum(jnp.vdot(g, l_t[i]) for g, i in zip(g_l, l_live))
+    return value, tangent
+
+
+def _closed_dual_jvp(breaks, primals, tangents):
+    r"""The volume and its tangent $\sum_f \langle \nabla V_f, \dot x_f \rangle$.
+
+    Each face's gradient $\nabla V_f$ with respect to its perturbed leaves (the control
+    points; the p-curves too after re-trimming; symbolic zeros tell which) is
+    ``jax.value_and_grad`` of the same face flux, run with the primal: the tangent is then
+    one inner product per face.  Linearized (reverse mode), the forward pass keeps only those
+    gradients, the size of the control points, and the backward pass is a scaling; pushed
+    forward over many tangents (``jacfwd``) the gradients are computed once.  The derivative
+    is plain autodiff's of the computed quadrature, exact (no shape-derivative identity).
+    """
+    brep, origin = primals
+    t_brep, t_origin = tangents
+    t_origin = None if isinstance(t_origin, SymbolicZero) else t_origin
+    total, tangent = jnp.zeros(()), jnp.zeros(())
+    for face, t_face, fbreaks in zip(brep.faces, t_brep.faces, breaks):
+        value, dv = _face_gradient(face, t_face, fbreaks, origin, t_origin)
+        total = total + value
+        if dv is not None:
+            tangent = tangent + dv
+    return total / 3.0, tangent / 3.0
+
+
+_closed_dual.defjvp(_closed_dual_jvp, symbolic_zeros=True)
 
 
 def volume(
