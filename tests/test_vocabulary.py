@@ -76,3 +76,33 @@ def test_project_surface_grid_max_steps_and_its_old_name(brep):
         old = jm.project_surface_grid(brep, nodes, max_iterations=30)
     np.testing.assert_array_equal(old.pair_u, grid.pair_u)
     np.testing.assert_array_equal(old.pair_face, grid.pair_face)
+
+
+def test_volume_names_sigma_and_on_error():
+    """`VolumeDeformer(sigma=)` (was ``support_radius=``) and `quality(on_error=)` (was
+    ``raise_on_inverted=``): the same results, the old names warn."""
+    from jaxmorph.volume import VolumeDeformer, quality
+
+    g = np.linspace(0.0, 1.0, 5)
+    nodes = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    wall = np.flatnonzero(nodes[:, 1] == 0.0)
+    new = VolumeDeformer(nodes, wall, sigma=0.7)
+    with pytest.warns(DeprecationWarning, match="support_radius"):
+        old = VolumeDeformer(nodes, wall, support_radius=0.7)
+    assert float(new.sigma) == float(old.sigma) == 0.7
+    with pytest.raises(ValueError, match="not both"), pytest.warns(DeprecationWarning):
+        VolumeDeformer(nodes, wall, sigma=0.7, support_radius=0.7)
+    quads = np.array([[i * 5 + j, (i + 1) * 5 + j, (i + 1) * 5 + j + 1, i * 5 + j + 1]
+                      for i in range(4) for j in range(4)])
+    flipped = nodes.copy()
+    flipped[12] = [0.9, 0.9]  # folds the cells around the centre node
+    cells = {"quad": quads}
+    assert quality(flipped, cells).n_inverted > 0  # default: counted, nothing raised
+    with pytest.raises(ValueError, match="inverted cell"):
+        quality(flipped, cells, on_error="raise")
+    with pytest.warns(UserWarning, match="inverted cell"):
+        quality(flipped, cells, on_error="warn")
+    with pytest.raises(ValueError, match="inverted cell"), pytest.warns(DeprecationWarning):
+        quality(flipped, cells, raise_on_inverted=True)
+    with pytest.raises(ValueError, match="on_error must be"):
+        quality(flipped, cells, on_error="ignore")

@@ -124,7 +124,7 @@ def test_all_sources_equals_scipy_interpolation(kernel, sigma):
     """No fixed nodes, no decay, every wall node a source: the map is the plain RBF interpolant."""
     nodes, _, wall, _ = ogrid_2d(n_theta=24, n_r=6, far=3.0)
     d = bump_2d(nodes[wall])
-    deformer = VolumeDeformer(nodes, wall, kernel=kernel, support_radius=sigma, max_sources=wall.size)
+    deformer = VolumeDeformer(nodes, wall, kernel=kernel, sigma=sigma, max_sources=wall.size)
     assert deformer.n_sources == wall.size
     ref = ScipyRBF(nodes[wall], d, kernel=kernel, epsilon=1.0 / sigma, degree=-1)(nodes)
     np.testing.assert_allclose(np.asarray(deformer.displacements(d)), ref, atol=1e-10)
@@ -133,7 +133,7 @@ def test_all_sources_equals_scipy_interpolation(kernel, sigma):
 def test_reduced_interpolant_matches_scipy_on_its_sources(case2d):
     nodes, _, wall, _, d, _ = case2d
     deformer = VolumeDeformer(nodes, wall, reference_displacements=d, kernel="inverse_multiquadric",
-                              support_radius=0.8, tolerance=1e-3)
+                              sigma=0.8, tolerance=1e-3)
     src = np.asarray(deformer.source_indices)
     points = np.random.default_rng(3).uniform(-2, 2, (300, 2))
     ref = ScipyRBF(nodes[wall][src], d[src], kernel="inverse_multiquadric", epsilon=1 / 0.8, degree=-1)
@@ -188,7 +188,7 @@ def test_symmetry_plane_keeps_nodes_on_it_and_matches_mirrored_problem():
     iw = np.arange(len(wall))
     x, y, z = wall.T
     d = np.column_stack([0.02 * x, 0.05 * y * (1 + x), 0.03 * np.exp(-x**2)])  # d_y = 0 on y = 0
-    deformer = VolumeDeformer(nodes, iw, kernel="inverse_multiquadric", support_radius=0.3,
+    deformer = VolumeDeformer(nodes, iw, kernel="inverse_multiquadric", sigma=0.3,
                               symmetry_planes=[(1, 0.0)], max_sources=len(wall))
     out = np.asarray(deformer(d))
     on_plane = np.flatnonzero(nodes[:, 1] == 0.0)

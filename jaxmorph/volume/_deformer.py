@@ -40,6 +40,8 @@ path is tested on one host with several (forced) CPU devices only.
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -72,8 +74,10 @@ class VolumeDeformer(eqx.Module):
         kernel: a positive-definite kernel of :mod:`jaxmorph.rbf`:
             ``"wendland_c2"`` (default), ``"wendland_c4"``, ``"wendland_c0"``,
             ``"inverse_multiquadric"``, ``"gaussian"``.
-        support_radius: the kernel's sigma (support radius of the Wendland
-            kernels); default: the diagonal of the wall's bounding box.
+        sigma: the kernel's scale (support radius of the Wendland kernels);
+            default: the diagonal of the wall's bounding box.
+        support_radius: the old name of ``sigma`` (works for one release,
+            with a DeprecationWarning).
         decay_distance: distance from the sources beyond which nodes do not
             move (smooth decay to 0, see `_correction`); default: the distance
             of the nearest fixed node, or no decay without fixed nodes.  Fixed
@@ -142,6 +146,7 @@ class VolumeDeformer(eqx.Module):
         *,
         reference_displacements: ArrayLike | None = None,
         kernel: str = "wendland_c2",
+        sigma: float | None = None,
         support_radius: float | None = None,
         decay_distance: float | None = None,
         symmetry_planes=(),
@@ -153,6 +158,12 @@ class VolumeDeformer(eqx.Module):
         chunk_size: int | None = None,
         devices=None,
     ):
+        if support_radius is not None:
+            warnings.warn("VolumeDeformer(support_radius=) is deprecated: pass sigma=", DeprecationWarning,
+                          stacklevel=2)
+            if sigma is not None:
+                raise ValueError("pass sigma or support_radius (its old name), not both")
+            sigma = support_radius
         nodes_np = np.asarray(nodes, dtype=np.float64)
         if nodes_np.ndim != 2 or nodes_np.shape[1] not in (2, 3):
             raise ValueError(f"nodes must have shape (N, 2) or (N, 3), got {nodes_np.shape}")
@@ -185,9 +196,9 @@ class VolumeDeformer(eqx.Module):
         wall_diag = float(np.linalg.norm(np.ptp(wall_np, axis=0))) if wall.size > 1 else 0.0
         grid_diag = float(np.linalg.norm(np.ptp(nodes_np, axis=0)))
         scale = wall_diag if wall_diag > 0 else max(grid_diag, 1.0)
-        sigma = float(support_radius) if support_radius is not None else scale
+        sigma = float(sigma) if sigma is not None else scale
         rho = float(correction_radius) if correction_radius is not None else 0.1 * scale
-        for name, value in (("support_radius", sigma), ("correction_radius", rho)):
+        for name, value in (("sigma", sigma), ("correction_radius", rho)):
             if not value > 0:
                 raise ValueError(f"{name} must be positive, got {value!r}")
         if decay_distance is not None and not float(decay_distance) > 0:

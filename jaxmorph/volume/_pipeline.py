@@ -26,5 +26,5 @@ def deform_mesh(deformer: VolumeDeformer, mesh, wall_displacements) -> tuple[np.
             f"{tuple(deformer.nodes.shape)}"
         )
     points = np.asarray(deformer(wall_displacements))
-    report = quality(points, mesh.cells, reference=reference, raise_on_inverted=True)
+    report = quality(points, mesh.cells, reference=reference, on_error="raise")
     return points, report

@@ -34,6 +34,7 @@ is <= 0 in the convention above.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 
 import numpy as np
@@ -253,7 +254,7 @@ def _points_and_cells(mesh, cells, name: str):
 
 
 def quality(mesh, cells: Mapping[str, np.ndarray] | None = None, *, reference=None,
-            raise_on_inverted: bool = False) -> QualityReport:
+            on_error: str | None = None, raise_on_inverted: bool | None = None) -> QualityReport:
     """Cell quality of a mesh, optionally against a reference (the undeformed mesh).
 
     Args:
@@ -263,12 +264,22 @@ def quality(mesh, cells: Mapping[str, np.ndarray] | None = None, *, reference=No
         cells: the cells by type when ``mesh`` is a points array.
         reference: reference points (N, 2|3) or a mesh-like object whose points
             are the reference; the cells are ``mesh``'s.
-        raise_on_inverted: raise ValueError (count and worst cell) instead of
-            returning a report with inverted cells.
+        on_error: what inverted cells get: None (default) nothing, the report
+            counts them; ``"raise"``: a ValueError naming the count and the
+            worst cell; ``"warn"``: that message as a warning.
+        raise_on_inverted: the old spelling of ``on_error="raise"`` (works
+            for one release, with a DeprecationWarning).
 
     Cell types other than those in ``CELL_TYPES`` (e.g. boundary lines) are
     rejected by name; pass the domain cells only.
     """
+    if raise_on_inverted is not None:
+        warnings.warn("quality(raise_on_inverted=) is deprecated: pass on_error='raise'",
+                      DeprecationWarning, stacklevel=2)
+        if on_error is None and raise_on_inverted:
+            on_error = "raise"
+    if on_error not in (None, "raise", "warn"):
+        raise ValueError(f"on_error must be None, 'raise' or 'warn', got {on_error!r}")
     points, cells = _points_and_cells(mesh, cells, "mesh")
     points = np.asarray(points, dtype=np.float64)
     ref_points = None
@@ -314,6 +325,11 @@ def quality(mesh, cells: Mapping[str, np.ndarray] | None = None, *, reference=No
         min_ratio=(float(min_ratio) if np.isfinite(min_ratio) else None) if ratios is not None else None,
         worst=worst,
     )
-    if raise_on_inverted:
+    if on_error == "raise":
         report.check()
+    elif on_error == "warn" and report.n_inverted:
+        try:
+            report.check()
+        except ValueError as exc:
+            warnings.warn(str(exc), UserWarning, stacklevel=2)
     return report
