@@ -250,8 +250,9 @@ class G1Repair(eqx.Module):
         rcond: relative singular-value cutoff of the G0 constraint rows.
         rtol, atol: Gauss-Newton convergence on the reduced unknowns (scaled
             by the diagonal; optimistix's Cauchy test).  The jaxopt backend
-            stops when no component of a step exceeds ``rtol`` times the
-            diagonal.
+            stops when no component of a step exceeds ``max(rtol, atol)``
+            times the diagonal (its single step test; ``atol`` was ignored
+            there before).
         max_steps: Gauss-Newton steps at most.
         throw: raise (``eqx.error_if``) when Gauss-Newton does not converge.
 
@@ -584,7 +585,8 @@ class G1Repair(eqx.Module):
         from . import _g1_jaxopt
 
         x = _g1_jaxopt.solve(g1_residual, self.con_rows, c, theta, data, regularization=w,
-                             scale=self.scale, tol=self.rtol, max_steps=self.max_steps, throw=self.throw)
+                             scale=self.scale, tol=max(self.rtol, self.atol), max_steps=self.max_steps,
+                             throw=self.throw)
         return x.reshape(-1, 3)
 
     def __call__(self, brep: BRep) -> BRep:
