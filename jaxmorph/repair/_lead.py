@@ -42,7 +42,14 @@ import equinox as eqx
 import numpy as np
 
 from ..brep import BRep
-from ..nurbs import KnotVector, elevated_knot_vector, refine_curve, refine_surface
+from ..nurbs import (
+    KnotVector,
+    curve_derivatives_numpy,
+    elevated_knot_vector,
+    refine_curve,
+    refine_surface,
+    surface_derivatives_numpy,
+)
 from ._basis import apply_rows, curve_rows, surface_rows
 from ._setup import _insert_values
 
@@ -131,8 +138,6 @@ def _coedge_ends(brep: BRep, f: int, co) -> tuple[np.ndarray, np.ndarray] | None
     the unit 3-D tangent pointing *into* the curve from that end; None for a degenerate edge."""
     if brep.edges[co.edge].degenerate:
         return None
-    from ..nurbs import curve_derivatives_numpy, surface_derivatives_numpy
-
     pc = co.pcurve
     lo, hi = float(pc.knots[pc.degree]), float(pc.knots[-pc.degree - 1])
     c = curve_derivatives_numpy(pc, np.array([lo, hi]), 1)  # (2, 2, 2): value, d/dt in (u, v)
